@@ -1,0 +1,159 @@
+# rtexo: the configuration that reproduces the paper (see ../shared/PAPER-NOTES.md).
+# Every number below is the paper's unless a comment says "choice": those fill gaps the paper
+# leaves (Table 1 and Table 2 are missing from its text) and are documented in docs/science.md.
+# Units: rad, rad/s, Nm, N, m, s, Hz. Joint indices are 1-based in comments, lists are [joint1, joint2].
+
+robot:
+  name: paper2dof
+  # (46) dynamic parameters of the 2-DOF planar arm, regressor (45)
+  theta: [2.351, 0.084, 0.102, 2.288, 0.175, 38.465, 1.825]
+  # T_i of (3): actuator torque limits
+  torque_limits: [200.0, 15.0]
+  # Sect. 4.1: constants that satisfy Properties 2, 6, 7, 8
+  properties:
+    mu_m: 0.088
+    mu_M: 2.533
+    mu_Mi: [2.526, 0.213]
+    k_c: 0.146
+    k_ci: [0.136, 0.084]
+    f_m: 0.175
+    f_M: 2.288
+    f_Mi: [2.288, 0.175]
+    B_gi: [40.29, 1.825]
+  # choice: safety envelope for the fault monitor; the paper's run stays well inside it
+  position_limits: [[-1.0, 4.2], [-2.6, 2.6]]
+  velocity_limits: [6.0, 10.0]
+
+cycle:
+  dt: 0.001                      # 1 kHz
+  duration: 36.0                 # T of (60)
+
+# (48)-(49): q_d1 = pi/2 + sin(w t), q_d2 = cos(w t); B_dv = w, B_da = w^2 (Sect. 4.3)
+trajectory:
+  omega: 1.0
+
+plant:
+  initial_q: [1.0, 0.5]
+  initial_dq: [0.0, 0.0]
+  # RK4 sub-steps per 1 ms cycle (choice: 2; halving the step again changes |xi| by < 1e-7 rad)
+  substeps: 2
+
+impedance:
+  # (14) F(s) = [H_E s^2 + D_E s + K_E]^-1. Joint 2 is the paper's; joint 1 (choice) copies it:
+  # tau_e1 = 0 (M_e1 = 0) so q_e1 stays 0 whatever these are.
+  H_E: [2.0, 2.0]
+  D_E: [25.0, 25.0]
+  K_E: [10.0, 10.0]
+  # Assumption 4 bounds used by (16)-(18) and (25)
+  B_ep: 0.85
+  B_ev: 0.15
+  B_ea: 0.3
+
+emg:
+  sample_rate: 1000.0
+  # causal pre-processing (Sect. 2.3): Butterworth high-pass in 10-30 Hz, full-wave rectify,
+  # Butterworth low-pass in 2-10 Hz. Choice: 20 Hz order 4 and 2 Hz order 2: the smallest
+  # low-pass in the range keeps q_e'' of synthetic sEMG inside B_ea = 0.3 (6 Hz: 0.51, 2.5 Hz: 0.29,
+  # 2 Hz: 0.25); its price is about 110 ms of envelope lag (CEINMS filters offline at 30 / 6 Hz).
+  highpass_hz: 20.0
+  highpass_order: 4
+  lowpass_hz: 2.0
+  lowpass_order: 2
+  # (12), (47): tau_e = sigma_s(u_e; L_e, M_e); the shoulder is free: M_e1 = 0 -> tau_e1 = 0
+  M_e: [0.0, 8.5]
+  L_e_ratio: 0.9
+  # EMG quality monitor (per channel, over a sliding window)
+  quality:
+    window_s: 0.25
+    flat_rms_mV: 0.001           # lead-off / flat line: high-passed RMS below this
+    clip_mV: 3.2                 # |raw| at or above this counts as clipped (ADC rail 3.2767 mV)
+    clip_fraction: 0.02          # more than this fraction of clipped samples in the window
+    offset_mV: 0.5               # |mean(raw)| above this is a DC offset
+  on_bad_channel: degrade        # degrade (tau_e -> 0 for that joint, event) or fault
+  muscles:
+    - name: biceps
+      joint: 2
+      mvc: 0.2                   # choice: MVC envelope in mV (the paper's database units are not ours)
+      k_A: -2.0                  # (4)
+      pennation_deg: 0.0         # (5)
+      f_M0: 400.0                # N (the paper prints Nm)
+      h: [-2.06, 6.16, -3.13]    # (8)
+      l: 0.8
+      r: 0.0153                  # m; (11) moment arm, the paper's sign
+    - name: triceps
+      joint: 2
+      mvc: 0.2
+      k_A: -2.0
+      pennation_deg: 10.0
+      f_M0: 600.0
+      h: [-2.06, 6.16, -3.13]
+      l: 0.8
+      r: 0.01                    # m; positive as in the paper (an extensor would be negative)
+
+wearer:
+  model: synthetic
+  seed: 7
+  # Prescribed elbow torque (Fig. 1-like): small for 8 s, then rising towards the 8.5 Nm bound
+  # by the end of the run. Split between biceps and triceps by co_contraction (fraction of the
+  # activation the triceps gets relative to the biceps).
+  baseline_nm: 0.4
+  baseline_wobble_nm: 0.25       # slow variation during the quiet phase
+  wobble_hz: 0.35
+  ramp_start_s: 8.0
+  ramp_end_s: 36.0
+  peak_nm: 8.3
+  co_contraction: 0.8
+  # synthetic sEMG: band-limited Gaussian noise (Shwedyk spectrum, poles f_low / f_high) whose
+  # standard deviation follows the activation, plus white baseline noise
+  spectrum_f_low_hz: 60.0
+  spectrum_f_high_hz: 120.0
+  baseline_noise_mV: 0.005
+  # What acts on the arm. emg_model (the paper's simulation): the Hill model applied to the
+  # wearer's own EMG through the same pre-processing, so the estimate differs from the truth only
+  # by transport, one cycle and quantisation. activation: the Hill model of the prescribed
+  # activation, so estimation noise acts as a disturbance (a harsher, less idealised rehearsal).
+  torque_source: emg_model
+  # replay only: CSV with time_s and <muscle>_mV columns; muscles absent from the file are silent
+  replay_csv: null
+
+controllers:
+  # Gains: Table 1 is missing from the paper's text. Choice (docs/science.md): K_P, K_D are
+  # chosen so that the one-cycle command delay of CiA 402 cyclic-synchronous torque (about
+  # 38 Nm/s x 1 ms of gravity torque on joint 1) leaves |xi| well under 1e-3 rad; all
+  # positive diagonal gains satisfy the analysis and (24) does not depend on them.
+  jsic:
+    K_P: [400.0, 120.0]
+    K_D: [40.0, 6.0]
+    M_P: [40.0, 2.0]             # (50)
+    L_P: [36.0, 1.8]
+    M_D: [40.0, 2.0]             # (51)
+  jstc:
+    # ref. [7] via (52)-(55). Gains: choice, same K_P/K_D as JS-IC, adaptation as below.
+    K_P: [400.0, 120.0]
+    K_D: [40.0, 6.0]
+    M_P: [40.0, 4.0]
+    L_P: [36.0, 3.6]
+    M_D: [40.0, 4.0]
+    M_a: [2.939, 0.105, 0.127, 2.86, 0.219, 48.081, 2.281]
+    L_a_ratio: 0.9
+    phi0: [2.88, 0.103, 0.125, 2.803, 0.214, 47.119, 2.235]
+    Gamma: [0.5, 0.05, 0.05, 0.5, 0.05, 5.0, 0.5]
+    epsilon: 1.0
+  tsic:
+    # ref. [15] via (56)-(59). theta_k: the true link lengths (m); theta_k0: the initial estimate
+    theta_k: [0.45, 0.45]
+    theta_k0: [0.5, 0.6]
+    theta_d0: [2.0, 0.15, 0.15, 30.0, 1.05]
+    H_E: [2.0, 2.0]
+    D_E: [50.0, 50.0]
+    K_E: [150.0, 150.0]
+    lambda: 10.0
+    K_P: [900.0, 900.0]
+    K_D: [60.0, 60.0]
+    Gamma_d: [0.1, 0.01, 0.01, 1.0, 0.1]
+    Gamma_k: [0.01, 0.01]
+    Lambda_k: [10.0, 10.0]
+    # guarded inverse of J near sin(q2) = 0: damped least squares with this damping (m^2)
+    jacobian_damping: 1.0e-4
+    # the causal derivative filter that provides q_ddot for [H - H_0] q_ddot (rad/s bandwidth)
+    accel_filter_bandwidth: 100.0

@@ -1,0 +1,178 @@
+"""TS-IC, the adaptive task-space impedance controller of ref. [15] as the paper prints it,
+(56)-(59). Interpretations of the printed equations (docs/science.md, "TS-IC"):
+
+- (56) prints ``-J'(q, q', theta_k)`` with no factor: read as ``-J'(q, q', theta_k) q'``, the
+  usual task-space acceleration term; the bracket is as printed (no x_d'' feed-forward).
+- ``[H - H_0] q''`` needs the joint acceleration: a causal filtered derivative of q' with the
+  configured bandwidth (first order, exact discretisation).
+- zeta_hat estimates xi': ``J(q, theta_k_hat) q' - x_d' - x_e'``; x is the end-effector
+  position from the true kinematics (what a position sensor measures), x_d = FK(q_d).
+- (57)-(58) are dimensionally inconsistent as printed; read as gradient laws
+  ``theta_d' = -Gamma_d (J H_0^-1 Y_d)^T H_E (xi + zeta)`` and
+  ``theta_k' = -Gamma_k [(J H_0^-1 Y_e)^T H_E (xi + zeta) + W_k^T Lambda_k (W_k theta_k - z)]``,
+  the signs that make the Lyapunov cross terms cancel for xi = x - x_d - x_e.
+- J^-1 and J^-T use damped least squares (damping delta: (J^T J + delta I)^-1 J^T), because
+  q_d2 = cos t passes through the singularity sin q2 = 0.
+- f_e = J^-T tau_e; x_e = F(s) f_e with the controller's own Cartesian H_E, D_E, K_E.
+Adaptation and filters are integrated once per cycle (forward Euler for the laws, exact for
+the linear filters).
+"""
+from __future__ import annotations
+
+import math
+
+from rtexo.config import Config
+from rtexo.impedance import ImpedanceFilter
+from rtexo.model import C, H, g, regressor
+
+
+def fk(lk, q1: float, q2: float):
+    """End-effector position for the Jacobian (59): angles from the downward vertical."""
+    return (lk[0] * math.sin(q1) + lk[1] * math.sin(q1 + q2),
+            -lk[0] * math.cos(q1) - lk[1] * math.cos(q1 + q2))
+
+
+def jacobian(lk, q1: float, q2: float):
+    """(59)."""
+    c1, s1, c12, s12 = math.cos(q1), math.sin(q1), math.cos(q1 + q2), math.sin(q1 + q2)
+    return ((lk[0] * c1 + lk[1] * c12, lk[1] * c12), (lk[0] * s1 + lk[1] * s12, lk[1] * s12))
+
+
+def jacobian_dot_qdot(lk, q1, q2, dq1, dq2):
+    """J'(q, q') q' for (59)."""
+    s1, c1, s12, c12 = math.sin(q1), math.cos(q1), math.sin(q1 + q2), math.cos(q1 + q2)
+    w12 = dq1 + dq2
+    return (-lk[0] * s1 * dq1 * dq1 - lk[1] * s12 * w12 * w12,
+            lk[0] * c1 * dq1 * dq1 + lk[1] * c12 * w12 * w12)
+
+
+def _mv(A, v):
+    return (A[0][0] * v[0] + A[0][1] * v[1], A[1][0] * v[0] + A[1][1] * v[1])
+
+
+def _mm(A, B):
+    return ((A[0][0] * B[0][0] + A[0][1] * B[1][0], A[0][0] * B[0][1] + A[0][1] * B[1][1]),
+            (A[1][0] * B[0][0] + A[1][1] * B[1][0], A[1][0] * B[0][1] + A[1][1] * B[1][1]))
+
+
+def _t(A):
+    return ((A[0][0], A[1][0]), (A[0][1], A[1][1]))
+
+
+def _inv(A):
+    det = A[0][0] * A[1][1] - A[0][1] * A[1][0]
+    return ((A[1][1] / det, -A[0][1] / det), (-A[1][0] / det, A[0][0] / det))
+
+
+def damped_inverse(J, delta: float):
+    """(J^T J + delta I)^-1 J^T: the exact inverse away from singularities, bounded near them."""
+    Jt = _t(J)
+    JtJ = _mm(Jt, J)
+    return _mm(_inv(((JtJ[0][0] + delta, JtJ[0][1]), (JtJ[1][0], JtJ[1][1] + delta))), Jt)
+
+
+def _full_theta(theta_d):
+    """theta_d = (t1, t2, t3, t6, t7): the model without friction, as the 7-vector of (46)."""
+    return (theta_d[0], theta_d[1], theta_d[2], 0.0, 0.0, theta_d[3], theta_d[4])
+
+
+_DYN_COLUMNS = (0, 1, 2, 5, 6)  # columns of (45) that make Y_d
+
+
+class TSIC:
+    name = "tsic"
+    error_space = "task-space impedance error x - x_d - x_e, m"
+
+    def __init__(self, cfg: Config):
+        g_ = cfg.controllers.tsic
+        self.dt = cfg.cycle.dt
+        self.lk_true = g_.theta_k
+        self.theta_k = list(g_.theta_k0)
+        self.theta_d = list(g_.theta_d0)
+        self.theta_d0_full = _full_theta(g_.theta_d0)
+        self.K_P, self.K_D = g_.K_P, g_.K_D
+        self.H_E = g_.H_E
+        self.Gamma_d, self.Gamma_k, self.Lambda_k = g_.Gamma_d, g_.Gamma_k, g_.Lambda_k
+        self.delta = g_.jacobian_damping
+        self.x_e = ImpedanceFilter(g_.H_E, g_.D_E, g_.K_E, self.dt)
+        lam = g_.lambda_
+        self.lam = lam
+        self.alpha = 1.0 - math.exp(-lam * self.dt)          # exact first-order low-pass step
+        self.x_f = None                                       # low-passed x (for z)
+        self.W = [[0.0, 0.0], [0.0, 0.0]]                     # W_k = lambda/(lambda+s) Y_k
+        self.beta = 1.0 - math.exp(-g_.accel_filter_bandwidth * self.dt)
+        self.acc_bw = g_.accel_filter_bandwidth
+        self.v_f = None                                       # low-passed q' (for q'')
+
+    def update(self, q, dq, ref, tau_e):
+        qd, dqd = ref[0], ref[1]
+        lk_hat = self.theta_k
+        J = jacobian(lk_hat, q[0], q[1])
+        Jinv = damped_inverse(J, self.delta)
+        x = fk(self.lk_true, q[0], q[1])
+        x_d = fk(self.lk_true, qd[0], qd[1])
+        dx_d = _mv(jacobian(self.lk_true, qd[0], qd[1]), dqd)
+        f_e = _mv(_t(Jinv), tau_e)                                         # f_e = J^-T tau_e
+        xe = self.x_e
+        x_e, dx_e = (xe.qe[0], xe.qe[1]), (xe.dqe[0], xe.dqe[1])
+        xi = (x[0] - x_d[0] - x_e[0], x[1] - x_d[1] - x_e[1])
+        dx_hat = _mv(J, dq)
+        zeta = (dx_hat[0] - dx_d[0] - dx_e[0], dx_hat[1] - dx_d[1] - dx_e[1])
+
+        # filters: z = [lambda s/(lambda+s)] x, W_k = [lambda/(lambda+s)] Y_k, q'' estimate
+        if self.x_f is None:
+            self.x_f, self.v_f = list(x), list(dq)
+        z = (self.lam * (x[0] - self.x_f[0]), self.lam * (x[1] - self.x_f[1]))
+        ddq = (self.acc_bw * (dq[0] - self.v_f[0]), self.acc_bw * (dq[1] - self.v_f[1]))
+
+        # (56)
+        jdq = jacobian_dot_qdot(lk_hat, q[0], q[1], dq[0], dq[1])
+        a = (-self.K_P[0] * xi[0] - self.K_D[0] * zeta[0] - jdq[0],
+             -self.K_P[1] * xi[1] - self.K_D[1] * zeta[1] - jdq[1])
+        H0 = H(self.theta_d0_full, q[1])
+        th = _full_theta(self.theta_d)
+        Hh = H(th, q[1])
+        Ch = C(th, q[1], dq[0], dq[1])
+        gh = g(th, q[0], q[1])
+        t_acc = _mv(H0, _mv(Jinv, a))
+        t_cor = _mv(Ch, dq)
+        t_int = _mv(_t(J), f_e)
+        dH = ((Hh[0][0] - H0[0][0], Hh[0][1] - H0[0][1]), (Hh[1][0] - H0[1][0], Hh[1][1] - H0[1][1]))
+        t_in = _mv(dH, ddq)
+        u1 = t_acc[0] + t_cor[0] + gh[0] + t_int[0] + t_in[0]
+        u2 = t_acc[1] + t_cor[1] + gh[1] + t_int[1] + t_in[1]
+
+        # (57)-(58), read as gradient laws (see module docstring)
+        s = (self.H_E[0] * (xi[0] + zeta[0]), self.H_E[1] * (xi[1] + zeta[1]))
+        A = _mm(J, _inv(H0))
+        As = _mv(_t(A), s)                                   # (J H_0^-1)^T s
+        Y1, Y2 = regressor(q[0], q[1], dq[0], dq[1], ddq[0], ddq[1])
+        dt = self.dt
+        for n, col in enumerate(_DYN_COLUMNS):
+            self.theta_d[n] -= dt * self.Gamma_d[n] * (Y1[col] * As[0] + Y2[col] * As[1])
+        c1, s1 = math.cos(q[0]), math.sin(q[0])
+        c12, s12 = math.cos(q[0] + q[1]), math.sin(q[0] + q[1])
+        ye11, ye12 = f_e[0] * c1 + f_e[1] * s1, f_e[0] * c12 + f_e[1] * s12
+        Ye = ((ye11, ye12), (0.0, ye12))
+        W = self.W
+        pred = (W[0][0] * lk_hat[0] + W[0][1] * lk_hat[1] - z[0], W[1][0] * lk_hat[0] + W[1][1] * lk_hat[1] - z[1])
+        lp = (self.Lambda_k[0] * pred[0], self.Lambda_k[1] * pred[1])
+        grad = (Ye[0][0] * As[0] + Ye[1][0] * As[1] + W[0][0] * lp[0] + W[1][0] * lp[1],
+                Ye[0][1] * As[0] + Ye[1][1] * As[1] + W[0][1] * lp[0] + W[1][1] * lp[1])
+        self.theta_k = [lk_hat[0] - dt * self.Gamma_k[0] * grad[0], lk_hat[1] - dt * self.Gamma_k[1] * grad[1]]
+
+        # advance the filters over this cycle
+        al = self.alpha
+        self.x_f[0] += al * (x[0] - self.x_f[0])
+        self.x_f[1] += al * (x[1] - self.x_f[1])
+        w12 = dq[0] + dq[1]
+        Yk = ((dq[0] * c1, w12 * c12), (dq[0] * s1, w12 * s12))
+        for r in range(2):
+            for c in range(2):
+                W[r][c] += al * (Yk[r][c] - W[r][c])
+        be = self.beta
+        self.v_f[0] += be * (dq[0] - self.v_f[0])
+        self.v_f[1] += be * (dq[1] - self.v_f[1])
+        xe.advance(0, f_e[0])
+        xe.advance(1, f_e[1])
+        return u1, u2, xi[0], xi[1], zeta[0], zeta[1]

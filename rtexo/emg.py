@@ -1,0 +1,200 @@
+"""EMG to joint torque (Sect. 2.3): causal pre-processing, activation (4), Hill force (5)-(10),
+joint torque (11) and its bound (12); plus the per-channel signal-quality monitor.
+
+Everything runs sample by sample on plain floats with carried filter state, so the output at
+sample k depends only on samples 0..k (the loop must be causal; filtfilt is offline only).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scipy import signal
+
+from rtexo.config import Emg, Muscle, Quality
+from rtexo.gsf import sigma_s
+
+
+class CausalSos:
+    """A cascade of second-order sections in transposed direct form II, one sample at a time.
+
+    The arithmetic is the one scipy.signal.sosfilt performs, so feeding a block sample by sample
+    reproduces sosfilt on the block (tested).
+    """
+
+    __slots__ = ("_coef", "_state")
+
+    def __init__(self, sos):
+        self._coef = [tuple(float(c) for c in (s[0], s[1], s[2], s[4], s[5])) for s in sos]
+        self._state = [[0.0, 0.0] for _ in self._coef]
+
+    def step(self, x: float) -> float:
+        for (b0, b1, b2, a1, a2), z in zip(self._coef, self._state):
+            y = b0 * x + z[0]
+            z[0] = b1 * x - a1 * y + z[1]
+            z[1] = b2 * x - a2 * y
+            x = y
+        return x
+
+    def reset(self) -> None:
+        for z in self._state:
+            z[0] = z[1] = 0.0
+
+
+def design_highpass(cfg: Emg):
+    return signal.butter(cfg.highpass_order, cfg.highpass_hz, "highpass", fs=cfg.sample_rate, output="sos")
+
+
+def design_lowpass(cfg: Emg):
+    return signal.butter(cfg.lowpass_order, cfg.lowpass_hz, "lowpass", fs=cfg.sample_rate, output="sos")
+
+
+class EnvelopeFilter:
+    """High-pass, full-wave rectify, low-pass: raw EMG (mV) -> amplitude aEMG (mV)."""
+
+    __slots__ = ("hp", "lp", "last_hp")
+
+    def __init__(self, cfg: Emg):
+        self.hp = CausalSos(design_highpass(cfg))
+        self.lp = CausalSos(design_lowpass(cfg))
+        self.last_hp = 0.0
+
+    def step(self, raw: float) -> float:
+        y = self.hp.step(raw)
+        self.last_hp = y
+        return self.lp.step(y if y >= 0.0 else -y)
+
+
+def activation(e: float, k_A: float) -> float:
+    """(4): a = (exp(k_A e) - 1) / (exp(k_A) - 1)."""
+    return (math.exp(k_A * e) - 1.0) / (math.exp(k_A) - 1.0)
+
+
+def inverse_activation(a: float, k_A: float) -> float:
+    """Inverse of (4): the normalised EMG amplitude e that gives activation a."""
+    return math.log1p(a * (math.exp(k_A) - 1.0)) / k_A
+
+
+@dataclass(frozen=True)
+class HillMuscle:
+    """(5)-(11) for one muscle with fixed normalised length (f_V = 1 by (9))."""
+    k_A: float
+    r: float
+    active_gain: float      # f_A f_M0 cos(pennation): force per unit activation, N
+    passive_force: float    # f_P f_M0 cos(pennation), N
+
+    @classmethod
+    def from_config(cls, m: Muscle) -> "HillMuscle":
+        f_A = m.h[0] + m.h[1] * m.l + m.h[2] * m.l * m.l if 0.5 < m.l <= 1.5 else 0.0   # (8)
+        f_P = math.exp(10.0 * m.l - 15.0)                                                  # (10)
+        cos_p = math.cos(math.radians(m.pennation_deg))
+        return cls(m.k_A, m.r, f_A * m.f_M0 * cos_p, f_P * m.f_M0 * cos_p)
+
+    def force(self, a: float) -> float:
+        """(5)-(7): f_MT = (f_A f_V f_M0 a + f_P f_M0) cos(pennation)."""
+        return self.active_gain * a + self.passive_force
+
+    def torque_from_activation(self, a: float) -> float:
+        """One term of (11): f_MT r."""
+        return self.force(a) * self.r
+
+    def torque(self, e: float) -> float:
+        return self.torque_from_activation(activation(e, self.k_A))
+
+
+class TorqueModel:
+    """(11)-(12): joint torques from the muscles' normalised EMG, bounded by sigma_e = sigma_s."""
+
+    def __init__(self, cfg: Emg):
+        self.muscles = [HillMuscle.from_config(m) for m in cfg.muscles]
+        self.joints = [m.joint - 1 for m in cfg.muscles]
+        self.M_e = cfg.M_e
+        self.L_e = tuple(cfg.L_e_ratio * M for M in cfg.M_e)
+
+    def u_e(self, e) -> list[float]:
+        """(11): u_e,i = sum over the joint's muscles of f_MT,j r_j."""
+        u = [0.0, 0.0]
+        for muscle, joint, ej in zip(self.muscles, self.joints, e):
+            u[joint] += muscle.torque(ej)
+        return u
+
+    def bound(self, i: int, u: float) -> float:
+        """(12), (47): tau_e,i = sigma_s(u_e,i; L_e,i, M_e,i); M_e,i = 0 means the joint is free."""
+        return sigma_s(u, self.L_e[i], self.M_e[i]) if self.M_e[i] > 0.0 else 0.0
+
+    def tau_e(self, e) -> tuple[float, float]:
+        u = self.u_e(e)
+        return self.bound(0, u[0]), self.bound(1, u[1])
+
+
+# channel status codes, shared with the EMG frame's status byte
+OK, FLAT, CLIPPING, OFFSET, LOST = 0, 1, 2, 3, 4
+STATUS_NAMES = {OK: "ok", FLAT: "flat", CLIPPING: "clipping", OFFSET: "offset", LOST: "lost"}
+
+
+class QualityMonitor:
+    """Per-channel signal quality over tumbling windows: flat line / lead-off (high-passed RMS too
+    small), clipping (too many samples at the rail), DC offset (|mean| of the raw signal too big).
+
+    The verdict of a window holds until the next window ends, so detection takes at most two
+    windows; O(1) work per sample and no drift (sums restart every window).
+    """
+
+    __slots__ = ("cfg", "n", "count", "sum_raw", "sum_sq_hp", "clipped", "status")
+
+    def __init__(self, cfg: Quality, sample_rate: float):
+        self.cfg = cfg
+        self.n = max(1, int(round(cfg.window_s * sample_rate)))
+        self.count = 0
+        self.sum_raw = self.sum_sq_hp = 0.0
+        self.clipped = 0
+        self.status = OK
+
+    def step(self, raw: float, hp: float) -> int:
+        self.count += 1
+        self.sum_raw += raw
+        self.sum_sq_hp += hp * hp
+        if raw >= self.cfg.clip_mV or raw <= -self.cfg.clip_mV:
+            self.clipped += 1
+        if self.count >= self.n:
+            n = self.count
+            if self.clipped > self.cfg.clip_fraction * n:
+                self.status = CLIPPING
+            elif abs(self.sum_raw / n) > self.cfg.offset_mV:
+                self.status = OFFSET
+            elif math.sqrt(self.sum_sq_hp / n) < self.cfg.flat_rms_mV:
+                self.status = FLAT
+            else:
+                self.status = OK
+            self.count = self.clipped = 0
+            self.sum_raw = self.sum_sq_hp = 0.0
+        return self.status
+
+
+class EmgPipeline:
+    """Raw EMG samples (one per muscle) -> normalised amplitudes e, channel status, tau_e."""
+
+    def __init__(self, cfg: Emg, mvc: tuple[float, ...] | None = None):
+        self.cfg = cfg
+        mvc = mvc if mvc is not None else tuple(m.mvc for m in cfg.muscles)
+        if any(v is None or v <= 0 for v in mvc):
+            raise ValueError("every muscle needs a positive MVC before the pipeline can run")
+        self.inv_mvc = tuple(1.0 / v for v in mvc)
+        self.envelopes = [EnvelopeFilter(cfg) for _ in cfg.muscles]
+        self.monitors = [QualityMonitor(cfg.quality, cfg.sample_rate) for _ in cfg.muscles]
+        self.model = TorqueModel(cfg)
+        self.e = [0.0] * len(cfg.muscles)
+        self.status = [OK] * len(cfg.muscles)
+
+    def step(self, raw) -> tuple[float, float]:
+        """One sample per muscle -> (tau_e1, tau_e2) per (11)-(12); updates e and status."""
+        e, status = self.e, self.status
+        for j, (x, env, mon, inv) in enumerate(zip(raw, self.envelopes, self.monitors, self.inv_mvc)):
+            a_emg = env.step(x)
+            status[j] = mon.step(x, env.last_hp)
+            ej = a_emg * inv
+            e[j] = 0.0 if ej < 0.0 else (1.0 if ej > 1.0 else ej)
+        return self.model.tau_e(e)
+
+    def joint_ok(self, joint_index: int) -> bool:
+        return all(s == OK for s, j in zip(self.status, self.model.joints) if j == joint_index)

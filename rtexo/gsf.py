@@ -1,0 +1,45 @@
+"""Saturations: actuator saturation (3) and the generalized saturation functions (42)-(44).
+
+Scalar functions on plain floats: the 1 kHz loop calls them a few times per cycle and plain
+Python beats numpy by an order of magnitude at this size.
+"""
+from __future__ import annotations
+
+import math
+
+
+def sat(x: float) -> float:
+    """Standard saturation: sign(x) min(|x|, 1) (Assumption 1)."""
+    return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+
+
+def actuator(u: float, T: float) -> float:
+    """(3): tau_i = T_i sat(u_i / T_i), written as a clamp so that |tau| <= T exactly."""
+    return T if u > T else (-T if u < -T else u)
+
+
+def sigma_h(x: float, M: float) -> float:
+    """(42): sigma_h(x; M) = M sat(x / M), the hard saturation."""
+    return M if x > M else (-M if x < -M else x)
+
+
+def sigma_s(x: float, L: float, M: float) -> float:
+    """(43)-(44): linear inside +-L, then a tanh tail that approaches +-M (strictly increasing)."""
+    if -L <= x <= L:
+        return x
+    if M == L:
+        return L if x > 0 else -L
+    if x > 0:
+        return L + (M - L) * math.tanh((x - L) / (M - L))
+    return -L + (M - L) * math.tanh((x + L) / (M - L))
+
+
+def sigma_s_prime(x: float, L: float, M: float) -> float:
+    """Derivative of (43)-(44): 1 inside +-L, sech^2 of the tail argument outside (so sigma'_M = 1)."""
+    if -L <= x <= L:
+        return 1.0
+    if M == L:
+        return 0.0
+    a = (abs(x) - L) / (M - L)
+    c = math.cosh(a) if a < 350.0 else math.inf
+    return 1.0 / (c * c)

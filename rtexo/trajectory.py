@@ -1,0 +1,27 @@
+"""The desired joint trajectory (48)-(49) and its derivatives."""
+from __future__ import annotations
+
+import math
+
+
+class PaperTrajectory:
+    """q_d1 = pi/2 + sin(w t), q_d2 = cos(w t); B_dv = w, B_da = w^2 (Assumption 3)."""
+
+    __slots__ = ("omega",)
+
+    def __init__(self, omega: float):
+        self.omega = omega
+
+    def __call__(self, t: float):
+        """(q_d, q_d', q_d'') at time t as three 2-tuples."""
+        w = self.omega
+        s, c = math.sin(w * t), math.cos(w * t)
+        return (math.pi / 2 + s, c), (w * c, -w * s), (-w * w * s, -w * w * c)
+
+    @property
+    def B_dv(self) -> float:
+        return self.omega
+
+    @property
+    def B_da(self) -> float:
+        return self.omega * self.omega

@@ -1,0 +1,1 @@
+"""sim_plant: the plant simulator: motor drives, the 2-DOF arm and the wearer's EMG."""

@@ -1,0 +1,126 @@
+"""Replay of recorded raw EMG from a CSV file.
+
+The file has a ``time_s`` column and one ``<muscle>_mV`` column per configured muscle (names as
+in ``emg.muscles``); muscles absent from the file are silent (baseline noise only, as from a
+relaxed muscle, so the quality monitor does not read them as lead-off). The recording is
+resampled to the EMG rate by linear interpolation when its rate differs, and loops when the run
+is longer than the file. MVC: from the config, or, where the config gives none, estimated as
+the maximum of the file's envelope through the configured causal pre-processing.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from rtexo.config import Config
+from rtexo.emg import EnvelopeFilter
+
+
+class ReplayError(ValueError):
+    """A replay file that cannot be used; the message says which file and why."""
+
+
+def read_emg_csv(path: str | Path, muscles: list[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            try:
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise ReplayError(f"{path}: empty file (expected a header with time_s and <muscle>_mV)") from None
+            rows = list(reader)
+    except FileNotFoundError:
+        raise ReplayError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReplayError(f"{path}: cannot read ({exc.__class__.__name__}: {exc})") from None
+    if "time_s" not in header:
+        raise ReplayError(f"{path}: expected a time_s column, found {header}")
+    wanted = {m: f"{m}_mV" for m in muscles}
+    present = {m: c for m, c in wanted.items() if c in header}
+    if not present:
+        raise ReplayError(f"{path}: expected at least one of the columns {sorted(wanted.values())}, found {header}")
+    cols = ["time_s"] + list(present.values())
+    idx = [header.index(c) for c in cols]
+    data = np.empty((len(rows), len(cols)))
+    for r, row in enumerate(rows):
+        if len(row) < len(header):
+            raise ReplayError(f"{path}: line {r + 2} has {len(row)} fields, the header has {len(header)}")
+        for c, i in enumerate(idx):
+            try:
+                v = float(row[i])
+            except ValueError:
+                raise ReplayError(f"{path}: line {r + 2}, column {cols[c]}: not a number: {row[i]!r}") from None
+            if not math.isfinite(v):
+                raise ReplayError(f"{path}: line {r + 2}, column {cols[c]}: not a finite number: {row[i]!r}")
+            data[r, c] = v
+    if len(data) < 2:
+        raise ReplayError(f"{path}: needs at least two samples, found {len(data)}")
+    t = data[:, 0]
+    if np.any(np.diff(t) <= 0):
+        raise ReplayError(f"{path}: time_s must increase strictly")
+    return t, {m: data[:, 1 + n] for n, m in enumerate(present)}
+
+
+class ReplayWearer:
+    name = "replay"
+
+    def __init__(self, cfg: Config, csv_path: str | None):
+        if not csv_path:
+            raise ReplayError("replay needs a CSV file: --human replay:FILE or wearer.replay_csv")
+        self.path = str(csv_path)
+        muscles = [m.name for m in cfg.emg.muscles]
+        t, channels = read_emg_csv(csv_path, muscles)
+        fs = cfg.emg.sample_rate
+        n = int(math.floor((t[-1] - t[0]) * fs)) + 1
+        grid = t[0] + np.arange(n) / fs
+        self.signals: list[list[float] | None] = []
+        self.mvc: list[float] = []
+        self.mvc_source: list[str] = []
+        for m in cfg.emg.muscles:
+            if m.name in channels:
+                x = np.interp(grid, t, channels[m.name])
+                self.signals.append(x.tolist())
+                if m.mvc is not None:
+                    self.mvc.append(m.mvc)
+                    self.mvc_source.append("config")
+                else:
+                    env = EnvelopeFilter(cfg.emg)
+                    peak = max(env.step(v) for v in x.tolist())
+                    self.mvc.append(peak if peak > 0 else 1.0)
+                    self.mvc_source.append("estimated from the file's maximum envelope")
+            else:
+                self.signals.append(None)
+                self.mvc.append(m.mvc if m.mvc is not None else 1.0)
+                self.mvc_source.append("config" if m.mvc is not None else "none (silent muscle)")
+        self.n = n
+        self.rate_in = 1.0 / float(np.median(np.diff(t)))
+        self._noise_sd = cfg.wearer.baseline_noise_mV
+        self._rng = np.random.default_rng([cfg.wearer.seed, 99])
+        self._noise: list[float] = []
+        self._noise_block = -1
+
+    def sample(self, k: int) -> tuple[float, ...]:
+        i = k % self.n
+        out = []
+        for j, sig in enumerate(self.signals):
+            if sig is not None:
+                out.append(sig[i])
+            else:
+                b, r = divmod(k, 1000)
+                if b != self._noise_block:
+                    self._noise = (self._noise_sd * self._rng.standard_normal(1000)).tolist()
+                    self._noise_block = b
+                out.append(self._noise[r])
+        return tuple(out)
+
+    def activation_torque(self, k: int):
+        return None
+
+    def describe(self) -> dict:
+        return {"model": "replay", "file": self.path, "samples": self.n, "file_rate_hz": round(self.rate_in, 3),
+                "muscles_in_file": [s is not None for s in self.signals], "mvc_mV": self.mvc,
+                "mvc_source": self.mvc_source, "loops": True}
