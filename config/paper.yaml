@@ -20,9 +20,11 @@ robot:
     f_M: 2.288
     f_Mi: [2.288, 0.175]
     B_gi: [40.29, 1.825]
-  # choice: safety envelope for the fault monitor; the paper's run stays well inside it
-  position_limits: [[-1.0, 4.2], [-2.6, 2.6]]
-  velocity_limits: [6.0, 10.0]
+  # choice: the fault monitor's joint envelope. The paper's arm has no end stops and JS-TC, which
+  # ignores the wearer, is driven several turns away: these limits let the comparison run to its
+  # end. A configuration for hardware must set the real range of motion here.
+  position_limits: [[-20.0, 20.0], [-20.0, 20.0]]
+  velocity_limits: [15.0, 15.0]
 
 cycle:
   dt: 0.001                      # 1 kHz
@@ -32,11 +34,50 @@ cycle:
 trajectory:
   omega: 1.0
 
+# The CAN bus (SPEC section 4). udp_loopback: python-can's UDP multicast transport pinned to
+# 127.0.0.1 (cross-process rehearsal on one host); socketcan:vcan0 or can0 for real drives.
+bus:
+  interface: udp_loopback
+  channel: 239.74.163.2
+  bitrate: 1000000               # classic CAN, 1 Mbit/s
+  heartbeat_period_s: 0.1        # every node's heartbeat producer time (CiA 301 0x1017)
+  status_every_cycles: 100       # drive statusword TPDO2 period (also sent on every change)
+
+# The controller's fault monitor (SPEC section 6). This VM stalls for several ms now and then:
+# the stale limit is tens of ms, not one cycle.
+safety:
+  stale_limit_s: 0.05            # drive state older than this -> FAULT
+  emg_stale_limit_s: 0.05        # EMG older than this -> tau_e degrades to 0 (event)
+  heartbeat_timeout_s: 0.25      # a node's heartbeat missing this long -> FAULT (2.5x producer time)
+  connect_timeout_s: 5.0         # CONNECTING: heartbeats and first frames from every node
+  enable_timeout_s: 1.0          # ENABLING: the CiA 402 enable sequence
+  stop_ramp_s: 0.2               # STOPPING: the reference freezes and the law holds the arm this
+                                 # long, then "disable operation": brakes take the load, torque 0
+  fault_linger_s: 0.2            # FAULT: keep commanding zero torque this long before exiting
+
+# The realtime loop (SPEC section 5, docs/timing.md)
+timing:
+  collect_window_s: 0.0006       # realtime: wait this long after SYNC for the cycle's frames
+  lockstep_timeout_s: 1.0        # lockstep: frames of a cycle missing this long -> FAULT
+  sched_fifo_priority: 80        # SCHED_FIFO priority when permitted (0: do not ask)
+  cpu_affinity: null             # e.g. [1]; null leaves the affinity alone
+  mlockall: true
+  spin_s: 0.0001                 # busy-wait this much before a deadline, only under SCHED_FIFO
+
+# The emulated CiA 402 drives (sim_plant)
+drives:
+  command_timeout_s: 0.05        # no torque command for this long in Operation Enabled -> EMCY 0x8250
+  heartbeat_consumer_s: 0.25     # controller heartbeat missing this long -> EMCY 0x8130
+  quick_stop_damping: [20.0, 2.0]  # Nm s/rad, bounded by T_i
+  quick_stop_max_s: 1.0
+  standstill_velocity: 0.02      # rad/s: quick stop complete, brake engaged
+
 plant:
   initial_q: [1.0, 0.5]
   initial_dq: [0.0, 0.0]
-  # RK4 sub-steps per 1 ms cycle (choice: 2; halving the step again changes |xi| by < 1e-7 rad)
-  substeps: 2
+  # RK4 sub-steps per 1 ms cycle (choice: 1; 2 or 4 sub-steps change q by about 1e-6 rad over the
+  # paper run, the size of one position quantum of the state frame)
+  substeps: 1
 
 impedance:
   # (14) F(s) = [H_E s^2 + D_E s + K_E]^-1. Joint 2 is the paper's; joint 1 (choice) copies it:
@@ -117,13 +158,14 @@ wearer:
   replay_csv: null
 
 controllers:
-  # Gains: Table 1 is missing from the paper's text. Choice (docs/science.md): K_P, K_D are
-  # chosen so that the one-cycle command delay of CiA 402 cyclic-synchronous torque (about
-  # 38 Nm/s x 1 ms of gravity torque on joint 1) leaves |xi| well under 1e-3 rad; all
-  # positive diagonal gains satisfy the analysis and (24) does not depend on them.
+  # Gains: Table 1 is missing from the paper's text. Choice (docs/science.md): K_D is the
+  # starting point of PAPER-NOTES (20, 2); K_P is raised from (50, 30) to (400, 120) because the
+  # one-cycle command delay of CiA 402 cyclic-synchronous torque (about 38 Nm/s x 1 ms of gravity
+  # torque on joint 1) left |xi| near 8e-4 rad; now ~9e-5 rad over the last 5 s. Every positive
+  # diagonal gain satisfies the analysis, and (24) does not depend on the gains.
   jsic:
     K_P: [400.0, 120.0]
-    K_D: [40.0, 6.0]
+    K_D: [20.0, 2.0]
     M_P: [40.0, 2.0]             # (50)
     L_P: [36.0, 1.8]
     M_D: [40.0, 2.0]             # (51)

@@ -212,6 +212,49 @@ class TsicGains:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Bus:
+    """The CAN bus and the cyclic schedule on it (SPEC section 4)."""
+    interface: str = "udp_loopback"
+    channel: str = "239.74.163.2"
+    bitrate: int = _f(1_000_000, ge=10_000, le=1_000_000)
+    heartbeat_period_s: float = _f(0.1, gt=0, le=10)
+    status_every_cycles: int = _f(100, ge=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Drives:
+    """The emulated CiA 402 drives' own protections (sim_plant)."""
+    command_timeout_s: float = _f(0.05, gt=0, le=10)
+    heartbeat_consumer_s: float = _f(0.25, gt=0, le=10)
+    quick_stop_damping: Pair = _f((20.0, 2.0), gt=0)
+    quick_stop_max_s: float = _f(1.0, gt=0, le=10)
+    standstill_velocity: float = _f(0.02, gt=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Safety:
+    """The controller's fault monitor and state machine timing (SPEC section 6)."""
+    stale_limit_s: float = _f(0.05, gt=0, le=10)
+    emg_stale_limit_s: float = _f(0.05, gt=0, le=10)
+    heartbeat_timeout_s: float = _f(0.25, gt=0, le=10)
+    connect_timeout_s: float = _f(5.0, gt=0, le=600)
+    enable_timeout_s: float = _f(1.0, gt=0, le=60)
+    stop_ramp_s: float = _f(0.2, gt=0, le=10)
+    fault_linger_s: float = _f(0.2, ge=0, le=10)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Timing:
+    """The realtime loop (SPEC section 5)."""
+    collect_window_s: float = _f(0.0006, gt=0, lt=0.01)
+    lockstep_timeout_s: float = _f(1.0, gt=0, le=60)
+    sched_fifo_priority: int = _f(80, ge=0, le=99)
+    cpu_affinity: tuple[int, ...] | None = None
+    mlockall: bool = True
+    spin_s: float = _f(0.0001, ge=0, lt=0.001)
+
+
+@dataclass(frozen=True, kw_only=True)
 class Controllers:
     jsic: JsicGains
     jstc: JstcGains
@@ -228,6 +271,10 @@ class Config:
     emg: Emg
     wearer: Wearer
     controllers: Controllers
+    bus: Bus = _f(Bus())
+    drives: Drives = _f(Drives())
+    safety: Safety = _f(Safety())
+    timing: Timing = _f(Timing())
     source: str = field(default="<memory>", compare=False)
 
     def replace(self, **changes) -> "Config":

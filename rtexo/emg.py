@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 from scipy import signal
 
 from rtexo.config import Emg, Muscle, Quality
@@ -22,17 +23,18 @@ class CausalSos:
     reproduces sosfilt on the block (tested).
     """
 
-    __slots__ = ("_coef", "_state")
+    __slots__ = ("_coef", "_state", "_sections")
 
     def __init__(self, sos):
         self._coef = [tuple(float(c) for c in (s[0], s[1], s[2], s[4], s[5])) for s in sos]
         self._state = [[0.0, 0.0] for _ in self._coef]
+        self._sections = list(zip(self._coef, self._state))
 
     def step(self, x: float) -> float:
-        for (b0, b1, b2, a1, a2), z in zip(self._coef, self._state):
-            y = b0 * x + z[0]
-            z[0] = b1 * x - a1 * y + z[1]
-            z[1] = b2 * x - a2 * y
+        for c, z in self._sections:
+            y = c[0] * x + z[0]
+            z[0] = c[1] * x - c[3] * y + z[1]
+            z[1] = c[2] * x - c[4] * y
             x = y
         return x
 
@@ -172,7 +174,13 @@ class QualityMonitor:
 
 
 class EmgPipeline:
-    """Raw EMG samples (one per muscle) -> normalised amplitudes e, channel status, tau_e."""
+    """Raw EMG samples (one per muscle) -> normalised amplitudes e, channel status, tau_e.
+
+    The per-sample arithmetic is (4)-(12) with the constants folded: for muscle j,
+    f_MT,j r_j = c1_j exp(k_A,j e_j) + c0_j with c1 = G r / (exp(k_A) - 1), c0 = (P - c1') r
+    (G = f_A f_M0 cos(pennation), P = f_P f_M0 cos(pennation)); tests check it against the
+    unfolded HillMuscle / TorqueModel.
+    """
 
     def __init__(self, cfg: Emg, mvc: tuple[float, ...] | None = None):
         self.cfg = cfg
@@ -185,16 +193,75 @@ class EmgPipeline:
         self.model = TorqueModel(cfg)
         self.e = [0.0] * len(cfg.muscles)
         self.status = [OK] * len(cfg.muscles)
+        self.ok = [True, True]
+        folded = []
+        for m, joint in zip(self.model.muscles, self.model.joints):
+            denom = math.exp(m.k_A) - 1.0
+            c1 = m.active_gain * m.r / denom
+            c0 = (m.passive_force - m.active_gain / denom) * m.r
+            folded.append((m.k_A, c1, c0, joint))
+        self._folded = folded
+        self._channels = list(zip(self.envelopes, self.monitors, self.inv_mvc, folded))
 
     def step(self, raw) -> tuple[float, float]:
-        """One sample per muscle -> (tau_e1, tau_e2) per (11)-(12); updates e and status."""
+        """One sample per muscle -> (tau_e1, tau_e2) per (11)-(12); updates e, status, ok."""
         e, status = self.e, self.status
-        for j, (x, env, mon, inv) in enumerate(zip(raw, self.envelopes, self.monitors, self.inv_mvc)):
+        u0 = u1 = 0.0
+        bad0 = bad1 = False
+        exp = math.exp
+        for j, (x, (env, mon, inv, (k_A, c1, c0, joint))) in enumerate(zip(raw, self._channels)):
             a_emg = env.step(x)
-            status[j] = mon.step(x, env.last_hp)
+            st = mon.step(x, env.last_hp)
+            status[j] = st
             ej = a_emg * inv
-            e[j] = 0.0 if ej < 0.0 else (1.0 if ej > 1.0 else ej)
-        return self.model.tau_e(e)
+            ej = 0.0 if ej < 0.0 else (1.0 if ej > 1.0 else ej)
+            e[j] = ej
+            torque = c1 * exp(k_A * ej) + c0
+            if joint == 0:
+                u0 += torque
+                bad0 = bad0 or st != OK
+            else:
+                u1 += torque
+                bad1 = bad1 or st != OK
+        self.ok[0], self.ok[1] = not bad0, not bad1
+        model = self.model
+        return model.bound(0, u0), model.bound(1, u1)
 
     def joint_ok(self, joint_index: int) -> bool:
-        return all(s == OK for s, j in zip(self.status, self.model.joints) if j == joint_index)
+        return self.ok[joint_index]
+
+
+class EmgBlockPipeline:
+    """The same chain as EmgPipeline on blocks of samples (scipy sosfilt with carried state),
+    without the quality monitor: the plant uses it for the wearer's true torque, which needs no
+    sample-by-sample loop because the wearer's EMG does not depend on the arm."""
+
+    def __init__(self, cfg: Emg, mvc: tuple[float, ...]):
+        self.hp = design_highpass(cfg)
+        self.lp = design_lowpass(cfg)
+        self.zi_hp = [np.zeros((self.hp.shape[0], 2)) for _ in cfg.muscles]
+        self.zi_lp = [np.zeros((self.lp.shape[0], 2)) for _ in cfg.muscles]
+        self.inv_mvc = [1.0 / v for v in mvc]
+        self.model = TorqueModel(cfg)
+        self.muscles = self.model.muscles
+
+    def process(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """raw: (muscles, n) in mV -> (tau_e1, tau_e2), each (n,)."""
+        n = raw.shape[1]
+        u = [np.zeros(n), np.zeros(n)]
+        for j, (m, joint) in enumerate(zip(self.muscles, self.model.joints)):
+            y, self.zi_hp[j] = signal.sosfilt(self.hp, raw[j], zi=self.zi_hp[j])
+            env, self.zi_lp[j] = signal.sosfilt(self.lp, np.abs(y), zi=self.zi_lp[j])
+            e = np.clip(env * self.inv_mvc[j], 0.0, 1.0)
+            a = (np.exp(m.k_A * e) - 1.0) / (math.exp(m.k_A) - 1.0)                    # (4)
+            u[joint] += (m.active_gain * a + m.passive_force) * m.r                       # (5)-(11)
+        out = []
+        for i in (0, 1):
+            M, L = self.model.M_e[i], self.model.L_e[i]
+            if M <= 0.0:
+                out.append(np.zeros(n))
+                continue
+            x = u[i]
+            tail = np.sign(x) * L + (M - L) * np.tanh((x - np.sign(x) * L) / (M - L)) if M > L else np.sign(x) * L
+            out.append(np.where(np.abs(x) <= L, x, tail))                                 # (12)
+        return out[0], out[1]

@@ -6,9 +6,10 @@ STATE_FIELDS = (
     "qe1", "qe2", "dqe1", "dqe2", "ddqe1", "ddqe2", "xi1", "xi2", "dxi1", "dxi2",
     "tau_e1", "tau_e2", "u1", "u2", "tau1", "tau2",
     # extra columns: normalised EMG amplitudes, EMG channel status codes (rtexo.emg), inputs
-    # that were stale this cycle (bit 0/1: drive 1/2 state, bit 2: EMG)
-    "e1", "e2", "emg_status1", "emg_status2", "stale",
+    # that were stale this cycle (bit 0/1: drive 1/2 state, bit 2: EMG), the controller state
+    # (rtexo.node.State: 3 RUNNING, 4 STOPPING, 5 STOPPED, 6 FAULT)
+    "e1", "e2", "emg_status1", "emg_status2", "stale", "state",
 )
-INT_FIELDS = frozenset({"k", "emg_status1", "emg_status2", "stale"})
+INT_FIELDS = frozenset({"k", "emg_status1", "emg_status2", "stale", "state"})
 
 TRUTH_FIELDS = ("t", "k", "q1", "q2", "dq1", "dq2", "tau_e1", "tau_e2", "tau1", "tau2")

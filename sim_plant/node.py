@@ -1,69 +1,186 @@
-"""The plant node: drives, arm and EMG amplifier behind CAN frames, with no clock and no I/O.
+"""The plant node: two CiA 402 drives, the arm and the EMG amplifier behind CAN frames, with
+no clock and no I/O (the service or the in-process simulation moves frames and time).
 
 On SYNC(k) every node samples and transmits; each drive applies, over [k, k+1], the newest
-command it held at SYNC(k) (CiA 402 cyclic synchronous torque: a command received after SYNC(k)
-is latched at SYNC(k+1)), saturated at T_i. The arm is integrated over the cycle with the drive
-torque minus the wearer's torque.
+command it held at SYNC(k) (a command received after SYNC(k) is latched at SYNC(k+1)), so a
+command computed in cycle k acts on [k+1, k+2]. The arm is integrated over each cycle with the
+drive torques minus the wearer's torque. The plant clock is the SYNC count: a gap in the SYNC
+counter advances the physics by the missed cycles.
 """
 from __future__ import annotations
 
-from rtexo import protocol
+from rtexo import cia402, protocol
+from rtexo.cia402 import DriveState
 from rtexo.config import Config
-from rtexo.emg import EmgPipeline
-from rtexo.gsf import actuator
+import numpy as np
+
+from rtexo.emg import EmgBlockPipeline
 from sim_plant.arm import Arm
+from sim_plant.drive import Drive
+
+NODES = (*protocol.DRIVE_NODES, protocol.EMG_NODE)
+BLOCK = 1000   # the wearer's EMG comes in blocks of this many cycles
 
 
 class PlantNode:
     def __init__(self, cfg: Config, wearer, mvc: tuple[float, ...] | None = None):
         self.cfg = cfg
-        self.dt = cfg.cycle.dt
+        self.dt = dt = cfg.cycle.dt
         theta = cfg.plant.theta or cfg.robot.theta
         self.arm = Arm(theta, cfg.plant.initial_q, cfg.plant.initial_dq, cfg.plant.substeps)
         self.wearer = wearer
-        self.T = cfg.robot.torque_limits
-        self.pending: list[float | None] = [None, None]
-        self.applied = [0.0, 0.0]
+        T = cfg.robot.torque_limits
+        self.drives = [Drive(T[i], cfg.drives, cfg.drives.quick_stop_damping[i], dt) for i in (0, 1)]
         self.n_emg = len(cfg.emg.muscles)
         self.use_activation = cfg.wearer.torque_source == "activation"
         if self.use_activation and wearer.activation_torque(0) is None:
             raise ValueError(f"wearer model {wearer.name!r} has no activation torque; "
                              "use wearer.torque_source: emg_model")
-        self.truth_emg = EmgPipeline(cfg.emg, mvc if mvc is not None else getattr(wearer, "mvc", None))
+        mvc = mvc if mvc is not None else getattr(wearer, "mvc", None) or tuple(m.mvc for m in cfg.emg.muscles)
+        self.truth_emg = EmgBlockPipeline(cfg.emg, mvc)
+        self._block = -1
+        self._emg_q: list[list[float]] = []
+        self._tau_true: tuple[list[float], list[float]] = ([], [])
         self.tau_e = (0.0, 0.0)
-        self.k = -1
+        self.emg_sample = (0.0, 0.0)
+        self.k: int | None = None
+        self.counter = 0
+        self.operational = False
+        self.hb_cycles = max(1, int(round(cfg.bus.heartbeat_period_s / dt)))
+        self.status_every = cfg.bus.status_every_cycles
+        self.last_status: list[int | None] = [None, None]
+        self.consumer_cycles = max(1, int(round(cfg.drives.heartbeat_consumer_s / dt)))
+        self.cycles_since_master_hb: int | None = None     # None: consumer not yet active
+        self.emg_status = 0
         self._cmd_slot = {cid: i for i, cid in enumerate(protocol.CMD_IDS)}
 
-    def on_sync(self, k: int):
-        """SYNC(k): latch commands, sample every node -> (frames to send, truth tuple)."""
-        self.k = k
-        for i in (0, 1):
-            if self.pending[i] is not None:
-                self.applied[i] = actuator(self.pending[i], self.T[i])
-                self.pending[i] = None
-        raw = self.wearer.sample(k)
-        q = [protocol.quantize_emg(x) for x in raw]
-        while len(q) < 2:
-            q.append(0.0)
-        tau_e = self.truth_emg.step(q[: self.n_emg])
-        self.tau_e = self.wearer.activation_torque(k) if self.use_activation else tau_e
-        counter = k & 0xFF
-        arm = self.arm
-        frames = ((protocol.STATE_IDS[0], protocol.encode_state(arm.q1, arm.dq1, counter)),
-                  (protocol.STATE_IDS[1], protocol.encode_state(arm.q2, arm.dq2, counter)),
-                  (protocol.EMG_ID, protocol.encode_emg(q[0], q[1], 0, counter)))
-        truth = (k * self.dt, k, arm.q1, arm.q2, arm.dq1, arm.dq2, self.tau_e[0], self.tau_e[1],
-                 self.applied[0], self.applied[1])
-        return frames, truth
+    # -- frames in --------------------------------------------------------------------------
+    def boot(self):
+        """Boot-up heartbeats (CiA 301): every node announces itself, then is pre-operational."""
+        return tuple((protocol.HEARTBEAT_BASE + n, protocol.encode_heartbeat(cia402.HB_BOOTUP)) for n in NODES)
 
     def on_frame(self, can_id: int, data: bytes) -> None:
         slot = self._cmd_slot.get(can_id)
-        if slot is None:
-            return
-        decoded = protocol.decode_command(data)
-        if decoded is not None:
-            self.pending[slot] = decoded[0]
+        if slot is not None:
+            decoded = protocol.decode_command(data)
+            if decoded is not None:
+                self.drives[slot].on_command(decoded[0], decoded[1])
+        elif can_id == protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE:
+            if protocol.decode_heartbeat(data) is not None:
+                self.cycles_since_master_hb = 0
+        elif can_id == protocol.NMT_ID:
+            decoded = protocol.decode_nmt(data)
+            if decoded is not None and decoded[1] in (0, *NODES):
+                if decoded[0] == cia402.NMT_START:
+                    self.operational = True
+                elif decoded[0] in (cia402.NMT_STOP, cia402.NMT_PRE_OPERATIONAL):
+                    self.operational = False
 
-    def advance(self) -> None:
-        """Integrate the arm over [k, k+1] with the applied torques and the wearer's torque."""
-        self.arm.advance(self.applied[0] - self.tau_e[0], self.applied[1] - self.tau_e[1], self.dt)
+    # -- time -------------------------------------------------------------------------------
+    def _step(self) -> None:
+        """Integrate the arm over one cycle with the applied torques and the wearer's torque."""
+        d1, d2 = self.drives
+        self.arm.advance(d1.applied - self.tau_e[0], d2.applied - self.tau_e[1], self.dt,
+                         (d1.braked, d2.braked))
+
+    def _tick(self, k: int) -> None:
+        """The instant of SYNC(k): drives latch and protect, the wearer's EMG is sampled."""
+        self.k = k
+        if self.cycles_since_master_hb is not None:
+            self.cycles_since_master_hb += 1
+            if self.cycles_since_master_hb > self.consumer_cycles:
+                for d in self.drives:
+                    d.fault(cia402.EMCY_HEARTBEAT)
+        arm = self.arm
+        self.drives[0].on_sync(arm.dq1)
+        self.drives[1].on_sync(arm.dq2)
+        b, i = divmod(k, BLOCK)
+        if b != self._block:
+            self._load_block(b)
+        q = self._emg_q
+        self.emg_sample = (q[0][i], q[1][i])
+        self.tau_e = self.wearer.activation_torque(k) if self.use_activation else \
+            (self._tau_true[0][i], self._tau_true[1][i])
+
+    def _load_block(self, b: int) -> None:
+        """The EMG amplifier's samples as the EMG frame carries them (0.1 uV, 16 bit) and the
+        wearer's true torque: the Hill model of that EMG through the same pre-processing."""
+        raw = self.wearer.block(b)
+        scale = protocol.EMG_SCALE
+        q = np.clip(np.round(raw / scale), -32768, 32767) * scale
+        t1, t2 = self.truth_emg.process(q)
+        rows = q.tolist()
+        while len(rows) < 2:
+            rows.append([0.0] * BLOCK)
+        self._emg_q = rows
+        self._tau_true = (t1.tolist(), t2.tolist())
+        self._block = b
+
+    def on_sync(self, counter: int):
+        """SYNC with this counter: advance to it, sample -> (frames to send, truth tuple)."""
+        if self.k is None:
+            self._tick(counter)
+        else:
+            gap = (counter - self.counter) & 0xFF
+            if gap == 0:
+                return (), None            # a repeated SYNC: nothing new to sample
+            for _ in range(gap):
+                self._step()
+                self._tick(self.k + 1)
+        self.counter = counter
+        return self._frames(counter), self.truth()
+
+    def run_without_sync(self, cycles: int):
+        """The master is silent (wall clock, no SYNC): the arm and the drives' protections go on."""
+        frames = []
+        for _ in range(cycles):
+            if self.k is None:
+                self._tick(0)
+                continue
+            self._step()
+            self._tick(self.k + 1)
+            frames.extend(self._emcy_frames())
+            if self.k % self.hb_cycles == 0:
+                frames.extend(self._heartbeats())
+        return frames
+
+    # -- frames out -------------------------------------------------------------------------
+    def _heartbeats(self):
+        state = cia402.HB_OPERATIONAL if self.operational else cia402.HB_PRE_OPERATIONAL
+        return [(protocol.HEARTBEAT_BASE + n, protocol.encode_heartbeat(state)) for n in NODES]
+
+    def _emcy_frames(self):
+        out = []
+        for i, d in enumerate(self.drives):
+            while d.emcy:
+                code = d.emcy.pop(0)
+                out.append((protocol.EMCY_BASE + protocol.DRIVE_NODES[i],
+                            protocol.encode_emcy(code, 0x01, self.counter & 0xFF)))
+        return out
+
+    def _frames(self, counter: int):
+        frames = []
+        arm = self.arm
+        if self.operational:
+            frames.append((protocol.STATE_IDS[0], protocol.encode_state(arm.q1, arm.dq1, counter)))
+            frames.append((protocol.STATE_IDS[1], protocol.encode_state(arm.q2, arm.dq2, counter)))
+            frames.append((protocol.EMG_ID, protocol.encode_emg(self.emg_sample[0], self.emg_sample[1],
+                                                                self.emg_status, counter)))
+            for i, d in enumerate(self.drives):
+                sw = d.statusword
+                if sw != self.last_status[i] or self.k % self.status_every == 0:
+                    self.last_status[i] = sw
+                    frames.append((protocol.STATUS_IDS[i], protocol.encode_status(sw, d.applied, counter)))
+        frames.extend(self._emcy_frames())
+        if self.k % self.hb_cycles == 0:
+            frames.extend(self._heartbeats())
+        return frames
+
+    def truth(self):
+        arm, d = self.arm, self.drives
+        return (self.k * self.dt, self.k, arm.q1, arm.q2, arm.dq1, arm.dq2, self.tau_e[0], self.tau_e[1],
+                d[0].applied, d[1].applied)
+
+    @property
+    def drive_states(self) -> tuple[DriveState, DriveState]:
+        return self.drives[0].state, self.drives[1].state

@@ -1,9 +1,10 @@
 """Wearer models, chosen by name: each yields one raw EMG sample per muscle per cycle (mV) and,
 where it knows one, the torque its prescribed activation produces.
 
-A wearer model has ``sample(k) -> tuple[float, ...]`` (raw EMG of every configured muscle at
-cycle k), ``activation_torque(k) -> (tau1, tau2) | None`` and ``describe() -> dict`` for the
-report. Adding one is adding a module and a line in REGISTRY.
+A wearer model has ``block(b) -> ndarray (muscles, 1000)`` (raw EMG in mV of every configured
+muscle for cycles [1000 b, 1000 (b + 1)), asked for in order), ``sample(k)`` (one cycle's
+samples, for tools and tests), ``activation_torque(k) -> (tau1, tau2) | None`` and
+``describe() -> dict`` for the report. Adding one is adding a module and a line in REGISTRY.
 """
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ from rtexo.config import Config
 
 class Wearer(Protocol):
     name: str
+
+    def block(self, b: int): ...
 
     def sample(self, k: int) -> tuple[float, ...]: ...
 

@@ -103,6 +103,10 @@ class ReplayWearer:
         self._noise: list[float] = []
         self._noise_block = -1
 
+    def block(self, b: int) -> np.ndarray:
+        """Raw EMG (muscles, 1000) in mV for cycles [1000 b, 1000 (b + 1)); blocks in order."""
+        return np.array([self.sample(k) for k in range(b * 1000, (b + 1) * 1000)]).T.reshape(len(self.signals), 1000)
+
     def sample(self, k: int) -> tuple[float, ...]:
         i = k % self.n
         out = []

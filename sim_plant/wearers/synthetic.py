@@ -118,6 +118,14 @@ class SyntheticWearer:
         return tuple(sigma_s(u[i], r * M_e[i], M_e[i]) if M_e[i] > 0 else 0.0 for i in range(2))
 
     # --- raw EMG -----------------------------------------------------------------------------
+    def block(self, b: int) -> np.ndarray:
+        """Raw EMG (muscles, BLOCK) in mV for cycles [b BLOCK, (b + 1) BLOCK); blocks in order."""
+        if b != self._block_index:
+            if b != self._block_index + 1:
+                raise ValueError("the synthetic wearer produces blocks in order (0, 1, 2, ...)")
+            self._make_block(b)
+        return self._array
+
     def _make_block(self, b: int) -> None:
         n = BLOCK
         t = (b * n + np.arange(n)) / self.fs
@@ -130,16 +138,14 @@ class SyntheticWearer:
             e = np.log1p(acts[j] * (math.exp(self.k_A[j]) - 1.0)) / self.k_A[j]      # inverse of (4)
             sigma = e * self.mvc[j] * self.gain
             raw = sigma * shaped + self.w.baseline_noise_mV * rng.standard_normal(n)
-            block.append(raw.tolist())
-        self._block = block
+            block.append(raw)
+        self._array = np.array(block).reshape(len(self.hill), n)
+        self._block = [row.tolist() for row in self._array]
         self._block_index = b
 
     def sample(self, k: int) -> tuple[float, ...]:
         b, i = divmod(k, BLOCK)
-        if b != self._block_index:
-            if b != self._block_index + 1:
-                raise ValueError("the synthetic wearer produces samples in order (cycle k, k+1, ...)")
-            self._make_block(b)
+        self.block(b)
         return tuple(ch[i] for ch in self._block)
 
     def describe(self) -> dict:

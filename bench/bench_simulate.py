@@ -1,0 +1,130 @@
+"""Benchmark: wall time of the 36 s JS-IC simulation beside a naive reference run in the same
+invocation (PAPER-NOTES section 10: controller and RK4 plant in plain numpy, 1 ms step).
+
+The naive reference is deliberately the straightforward way: numpy arrays for every 2-vector and
+2x2 matrix, np.linalg.solve for the forward dynamics, the same law (21)-(22) with the same GSFs
+and gains, a smooth tau_e profile and the impedance filter integrated by Euler. Prints JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from rtexo.config import load_config
+
+
+def naive_reference(cfg, duration: float) -> dict:
+    th = np.array(cfg.robot.theta)
+    g_ = cfg.controllers.jsic
+    KP, KD = np.array(g_.K_P), np.array(g_.K_D)
+    LP, MP, MD = np.array(g_.L_P), np.array(g_.M_P), np.array(g_.M_D)
+    T = np.array(cfg.robot.torque_limits)
+    HE, DE, KE = (np.array(v) for v in (cfg.impedance.H_E, cfg.impedance.D_E, cfg.impedance.K_E))
+    dt, w = cfg.cycle.dt, cfg.trajectory.omega
+
+    def Hm(q):
+        c2 = np.cos(q[1])
+        return np.array([[th[0] + 2 * th[1] * c2, th[1] * c2 + th[2]], [th[1] * c2 + th[2], th[2]]])
+
+    def Cm(q, dq):
+        h = -th[1] * np.sin(q[1])
+        return np.array([[h * dq[1], h * (dq[0] + dq[1])], [-h * dq[0], 0.0]])
+
+    F = np.diag([th[3], th[4]])
+
+    def gv(q):
+        s12 = th[6] * np.sin(q[0] + q[1])
+        return np.array([th[5] * np.sin(q[0]) + s12, s12])
+
+    def sig_s(x, L, M):
+        out = x.copy()
+        big = np.abs(x) > L
+        out[big] = np.sign(x[big]) * L[big] + (M[big] - L[big]) * np.tanh((x[big] - np.sign(x[big]) * L[big]) / (M[big] - L[big]))
+        return out
+
+    def tau_e_profile(t):
+        return np.array([0.0, 0.4 + 8.0 * max(0.0, min(1.0, (t - 8.0) / 28.0))])
+
+    def f(q, dq, tau):
+        return np.linalg.solve(Hm(q), tau - Cm(q, dq) @ dq - F @ dq - gv(q))
+
+    q, dq = np.array(cfg.plant.initial_q), np.array(cfg.plant.initial_dq)
+    qe, dqe = np.zeros(2), np.zeros(2)
+    steps = int(round(duration / dt))
+    umax = np.zeros(2)
+    ximax_last = np.zeros(2)
+    for k in range(steps):
+        t = k * dt
+        qd = np.array([np.pi / 2 + np.sin(w * t), np.cos(w * t)])
+        dqd = np.array([w * np.cos(w * t), -w * np.sin(w * t)])
+        ddqd = np.array([-w * w * np.sin(w * t), -w * w * np.cos(w * t)])
+        te = tau_e_profile(t)
+        ddqe = (te - DE * dqe - KE * qe) / HE
+        xi = q - qd - qe
+        dxi = dq - dqd - dqe
+        dqh, ddqh = dqd + dqe, ddqd + ddqe
+        u = (-sig_s(KP * xi, LP, MP) - np.clip(KD * dxi, -MD, MD)
+             + Hm(q) @ ddqh + Cm(q, dqh) @ dqh + F @ dqh + gv(q) + te)
+        tau = T * np.clip(u / T, -1, 1)
+        umax = np.maximum(umax, np.abs(u))
+        if t > duration - 10:
+            ximax_last = np.maximum(ximax_last, np.abs(xi))
+        # RK4 plant, one step of dt
+        net = tau - te
+        k1q, k1v = dq, f(q, dq, net)
+        k2q, k2v = dq + 0.5 * dt * k1v, f(q + 0.5 * dt * k1q, dq + 0.5 * dt * k1v, net)
+        k3q, k3v = dq + 0.5 * dt * k2v, f(q + 0.5 * dt * k2q, dq + 0.5 * dt * k2v, net)
+        k4q, k4v = dq + dt * k3v, f(q + dt * k3q, dq + dt * k3v, net)
+        q = q + dt / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
+        dq = dq + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        qe, dqe = qe + dt * dqe, dqe + dt * ddqe
+    return {"max_abs_u": umax.tolist(), "max_abs_xi_last_10s": ximax_last.tolist()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=36.0)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of rtexo's simulation (median)")
+    ap.add_argument("--naive-repeat", type=int, default=1, help="runs of the naive reference (median)")
+    args = ap.parse_args(argv)
+    from rtexo.simulate import simulate
+    cfg = load_config()
+    ours, totals = [], []
+    import tempfile
+    from pathlib import Path
+
+    from rtexo.recording import write_run
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        result = simulate(cfg, "jsic", duration=args.duration)
+        ours.append(result.wall_seconds)
+        with tempfile.TemporaryDirectory() as tmp:
+            write_run(Path(tmp) / "run.mcap", result, {"controller": "jsic"})
+        totals.append(time.perf_counter() - t0)
+    naive, naive_out = [], None
+    for _ in range(args.naive_repeat):
+        t0 = time.perf_counter()
+        naive_out = naive_reference(cfg, args.duration)
+        naive.append(time.perf_counter() - t0)
+    s, n = statistics.median(ours), statistics.median(naive)
+    out = {
+        "simulate.seconds": round(s, 3),
+        "simulate.seconds_with_recording": round(statistics.median(totals), 3),
+        "simulate.naive_seconds": round(n, 3),
+        "simulate.speedup_vs_naive": round(n / s, 2),
+        "simulate.simulated_seconds": args.duration,
+        "simulate.runs": ours,
+        "naive.max_abs_u": naive_out["max_abs_u"],
+        "naive.max_abs_xi_last_10s": naive_out["max_abs_xi_last_10s"],
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

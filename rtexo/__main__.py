@@ -1,0 +1,5 @@
+import sys
+
+from rtexo.cli import main
+
+sys.exit(main())

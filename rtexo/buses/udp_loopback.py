@@ -1,0 +1,141 @@
+"""``udp_loopback``: a python-can interface for cross-process CAN on one host, with no root.
+
+python-can's UDP multicast transport (``GeneralPurposeUdpMulticastBus``), pinned to loopback:
+the socket is bound to the group address (not 0.0.0.0, so no datagram addressed to this host
+from elsewhere can inject a frame), joins the group on 127.0.0.1 only, sends through 127.0.0.1
+with TTL 0 (a packet never leaves the host), and has a receive buffer of at least 1 MiB (the
+default 256-frame buffer loses frames in bursts). Every bus also hears its own datagrams, so each
+frame carries a random per-bus sender tag and own frames are dropped.
+
+Wire format (not msgpack: 24 + n bytes instead of ~160): sender tag u64, timestamp f64,
+arbitration id u32, flags u8 (bit 0 extended, bit 1 remote, bit 2 error, bit 3 FD, bit 4 BRS),
+dlc u8, 2 reserved bytes, data.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import struct
+import time
+
+import can
+from can import BusABC, CanProtocol, Message
+from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+
+LOOPBACK = "127.0.0.1"
+DEFAULT_PORT = 43113
+RCVBUF_BYTES = 1 << 20
+_HEADER = struct.Struct("<QdIBB2x")
+
+
+class _LoopbackTransport(GeneralPurposeUdpMulticastBus):
+    def _create_socket(self, address_family: socket.AddressFamily) -> socket.socket:
+        if address_family != socket.AF_INET:
+            raise OSError("udp_loopback supports IPv4 multicast groups only")
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+            if sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < RCVBUF_BYTES and hasattr(socket, "SO_RCVBUFFORCE"):
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUFFORCE, RCVBUF_BYTES)
+                except PermissionError:
+                    pass
+            self.timestamp_nanosecond = False
+            sock.bind((self.group, self.port))
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                            socket.inet_aton(self.group) + socket.inet_aton(LOOPBACK))
+            return sock
+        except OSError:
+            sock.close()
+            raise
+
+
+class UdpLoopbackBus(BusABC):
+    """python-can bus over IPv4 multicast on 127.0.0.1 (channel: the group, e.g. 239.74.163.2,
+    optionally with the port: 239.74.163.2:43200)."""
+
+    def __init__(self, channel: str = "239.74.163.2", port: int = DEFAULT_PORT, fd: bool = False, **kwargs):
+        channel, sep, port_text = str(channel).partition(":")
+        if sep:
+            try:
+                port = int(port_text)
+            except ValueError:
+                raise can.CanInitializationError(f"udp_loopback channel port {port_text!r}: expected a number") from None
+        if not 1 <= int(port) <= 65535:
+            raise can.CanInitializationError(f"udp_loopback port {port}: expected 1..65535")
+        try:
+            group = socket.inet_aton(channel)
+        except OSError:
+            raise can.CanInitializationError(f"udp_loopback channel {channel!r}: expected an IPv4 multicast "
+                                             "group such as 239.74.163.2") from None
+        if not 224 <= group[0] <= 239:
+            raise can.CanInitializationError(f"udp_loopback channel {channel!r}: not a multicast group "
+                                             "(224.0.0.0/4)")
+        super().__init__(channel, **kwargs)
+        self.channel_info = f"udp_loopback {channel}:{port}"
+        self._transport = _LoopbackTransport(channel, int(port), 0)
+        self._sock = self._transport._socket
+        self._tag = int.from_bytes(os.urandom(8), "little")
+        self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
+        self._dest = (channel, int(port))
+
+    def send(self, msg: Message, timeout: float | None = None) -> None:
+        flags = (msg.is_extended_id | msg.is_remote_frame << 1 | msg.is_error_frame << 2
+                 | msg.is_fd << 3 | msg.bitrate_switch << 4)
+        payload = _HEADER.pack(self._tag, time.time(), msg.arbitration_id, flags, msg.dlc) + bytes(msg.data)
+        try:
+            self._sock.sendto(payload, self._dest)
+        except OSError as exc:
+            raise can.CanOperationError(f"udp_loopback send failed: {exc}") from exc
+
+    def send_frame(self, can_id: int, data: bytes) -> None:
+        """Hot-path send of a classic data frame with an 11-bit id (no Message object)."""
+        self._sock.sendto(_HEADER.pack(self._tag, 0.0, can_id, 0, len(data)) + data, self._dest)
+
+    def _recv_internal(self, timeout: float | None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            result = self._transport.recv(left)
+            if not result:
+                return None, False
+            data = result[0]
+            if len(data) < _HEADER.size:
+                continue
+            tag, ts, can_id, flags, dlc = _HEADER.unpack_from(data)
+            if tag == self._tag:
+                continue          # our own datagram, looped back
+            is_fd = bool(flags & 8)
+            if is_fd and self._can_protocol is not CanProtocol.CAN_FD:
+                continue
+            msg = Message(timestamp=ts or time.time(), arbitration_id=can_id, is_extended_id=bool(flags & 1),
+                          is_remote_frame=bool(flags & 2), is_error_frame=bool(flags & 4), is_fd=is_fd,
+                          bitrate_switch=bool(flags & 16), dlc=dlc, data=data[_HEADER.size:], check=False)
+            return msg, False
+
+    def recv_frames(self) -> list[tuple[int, bytes]]:
+        """Hot path: every (can_id, data) already waiting, without blocking or Message objects."""
+        out = []
+        sock, tag, size, unpack = self._sock, self._tag, _HEADER.size, _HEADER.unpack_from
+        while True:
+            try:
+                data = sock.recv(4096, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return out
+            if len(data) < size:
+                continue
+            t, _, can_id, flags, _ = unpack(data)
+            if t != tag and not flags & 0b1110:
+                out.append((can_id, data[size:]))
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._transport.shutdown()

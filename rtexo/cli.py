@@ -1,0 +1,270 @@
+"""The ``rtexo`` command line. Exit codes: 0 ok, 1 runtime failure, 2 usage or config error,
+3 safety bound violated."""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+from rtexo.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_BOUND = 0, 1, 2, 3
+
+EPILOG = """\
+examples:
+  rtexo simulate                                   the paper's run (JS-IC, 36 s) into out/simulate
+  rtexo simulate --controller all --out out/cmp    JS-IC, JS-TC and TS-IC side by side (Table 2)
+  rtexo simulate --human replay:../shared/data/biceps_bursts_1khz.csv --duration 20
+  rtexo check config/paper.yaml                    derived bounds (24), (16)-(18), Assumption 3
+  rtexo bus-load config/paper.yaml                 CAN frames, worst-case bits and bus load
+
+exit codes: 0 ok, 1 runtime failure, 2 usage or config error, 3 safety bound violated.
+The default config everywhere is config/paper.yaml.
+"""
+
+
+class UsageError(Exception):
+    """Bad input from the user (not a config file): message shown, exit 2."""
+
+
+def _config_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
+    if positional:
+        p.add_argument("config", nargs="?", default=str(DEFAULT_CONFIG), metavar="FILE",
+                       help="YAML config (default: config/paper.yaml)")
+    else:
+        p.add_argument("--config", default=str(DEFAULT_CONFIG), metavar="FILE",
+                       help="YAML config (default: config/paper.yaml)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from rtexo.controllers import NAMES
+    parser = argparse.ArgumentParser(
+        prog="rtexo", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        description="Bounded-action joint-space impedance control of an EMG-driven exoskeleton "
+                    "(JS-IC): simulate, check the configuration, budget the CAN bus.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("simulate", help="controller and plant in one process; recording, report and figures",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Run controller and plant nodes in one process (the same node code the "
+                                   "services run over CAN, with the one-cycle command delay of CiA 402 "
+                                   "cyclic-synchronous torque). Writes DIR/run.mcap, DIR/report.json, "
+                                   "DIR/report.md and DIR/fig*.png; with --controller all one recording per "
+                                   "controller in DIR/<controller>/ and a combined report in DIR/.",
+                       epilog="exit 3 when the chosen controller violates its safety bound "
+                              "(JS-IC: any |u_i| >= T_i).")
+    _config_arg(p)
+    p.add_argument("--controller", default="jsic", choices=(*NAMES, "all"), help="control law (default: jsic)")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: cycle.duration)")
+    p.add_argument("--human", default=None, metavar="MODEL",
+                   help="wearer model: synthetic or replay:CSV (default: the config's wearer.model)")
+    p.add_argument("--out", default="out/simulate", metavar="DIR", help="output folder (default: out/simulate)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("check", help="validate a config and print the derived bounds",
+                       description="Validate FILE and print the derived numbers of the analysis: B_D of (25), "
+                                   "the boundedness condition (24), the tuning criteria (16)-(18), the "
+                                   "Assumption 3 bound on omega, epsilon_1 (33) and epsilon_2 (41). "
+                                   "Exit 2 when one fails.")
+    _config_arg(p, positional=True)
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("bus-load", help="CAN frames, worst-case bits per frame and the bus load",
+                       description="Per-frame worst-case bits (classic CAN, 11-bit id, worst-case stuffing) "
+                                   "from config/rtexo.dbc and the cyclic schedule, and the total load at the "
+                                   "configured bit rate. Exit 3 above 70 %% worst case.")
+    _config_arg(p, positional=True)
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(func=cmd_bus_load)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"rtexo: config error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except UsageError as exc:
+        print(f"rtexo: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:
+        return EXIT_OK
+    except Exception as exc:  # a runtime failure: one clear line, not a traceback
+        print(f"rtexo: failed: {exc.__class__.__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def _wearer_spec(args, cfg: Config) -> str:
+    from sim_plant import wearers
+    from sim_plant.wearers.replay import ReplayError
+    spec = args.human or cfg.wearer.model
+    name, arg = wearers.parse_spec(spec)
+    if name not in wearers.REGISTRY:
+        raise UsageError(f"--human {spec!r}: expected synthetic or replay:CSV")
+    if name == "replay" and not (arg or cfg.wearer.replay_csv):
+        raise UsageError("--human replay needs a file: replay:PATH.csv")
+    try:
+        wearers.make(spec, cfg)      # fail early, with the file's own message
+    except ReplayError as exc:
+        raise UsageError(str(exc)) from None
+    return spec
+
+
+class _Progress:
+    def __init__(self, label: str, quiet: bool):
+        self.label, self.quiet = label, quiet
+        self.tty = sys.stderr.isatty()
+        self.last = -1
+
+    def __call__(self, k: int, steps: int) -> None:
+        if self.quiet:
+            return
+        pct = int(100 * k / steps)
+        if self.tty:
+            print(f"\r{self.label}: {pct:3d} %", end="", file=sys.stderr, flush=True)
+        elif pct // 25 != self.last:
+            self.last = pct // 25
+            print(f"{self.label}: {pct:3d} %", file=sys.stderr, flush=True)
+
+    def done(self, wall: float, simulated: float) -> None:
+        if not self.quiet:
+            end = "\r" if self.tty else ""
+            print(f"{end}{self.label}: {simulated:.1f} s simulated in {wall:.2f} s "
+                  f"({simulated / wall if wall > 0 else 0:.0f}x real time)", file=sys.stderr)
+
+
+class _StopFlag:
+    """SIGINT / SIGTERM end a run early; what was simulated is still written out."""
+
+    def __init__(self):
+        self.stopped = False
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.stopped = True
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def __call__(self) -> bool:
+        return self.stopped
+
+
+def cmd_simulate(args) -> int:
+    from rtexo import report
+    from rtexo.controllers import NAMES
+    from rtexo.recording import write_run
+    from rtexo.simulate import simulate
+
+    cfg = load_config(args.config)
+    if args.duration is not None and not (0 < args.duration <= 86400):
+        raise UsageError(f"--duration {args.duration:g}: expected seconds in (0, 86400]")
+    spec = _wearer_spec(args, cfg)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    names = list(NAMES) if args.controller == "all" else [args.controller]
+    results = []
+    with _StopFlag() as stop:
+        for name in names:
+            progress = _Progress(f"simulate {name}", args.quiet)
+            result = simulate(cfg, name, spec, args.duration, progress=progress, stop=stop)
+            progress.done(result.wall_seconds, result.state.shape[0] * cfg.cycle.dt)
+            run_dir = out / name if len(names) > 1 else out
+            run_dir.mkdir(parents=True, exist_ok=True)
+            meta = {"controller": name, "config": str(Path(cfg.source).resolve()), "human": spec,
+                    "mode": "simulate", "wearer": result.wearer, "dt": cfg.cycle.dt,
+                    "interrupted": stop.stopped}
+            write_run(run_dir / "run.mcap", result, meta, robot=cfg.robot.name)
+            results.append(result)
+            if stop.stopped:
+                break
+    t0 = time.perf_counter()
+    if not args.no_figures:
+        from rtexo.figures import write_figures
+        write_figures(results, cfg, out)
+    summary = report.write_reports(results, cfg, out, extra={"human": spec, "interrupted": stop.stopped})
+    if not args.quiet:
+        print(f"wrote {out}/ (report.md, report.json, figures, recording) in {time.perf_counter() - t0:.1f} s",
+              file=sys.stderr)
+        _print_summary(summary)
+    return EXIT_BOUND if any(report.bounds_violated(report.metrics(r, cfg)) for r in results) else EXIT_OK
+
+
+def _print_summary(summary: dict) -> None:
+    for name, m in summary.get("controllers", {}).items():
+        viol = m.get("violations") or []
+        print(f"{name}: RMS {m.get('rms', float('nan')):.4f}, max|u| "
+              f"{', '.join(f'{v:.2f}' for v in m.get('max_abs_u', []))} Nm, final |xi| "
+              f"{m.get('final_abs_xi', float('nan')):.2e}, "
+              + ("bounds OK" if not viol else "VIOLATED: " + "; ".join(viol)))
+
+
+def cmd_check(args) -> int:
+    from rtexo.bounds import derive
+    cfg = load_config(args.config)
+    d = derive(cfg)
+    if args.json:
+        print(json.dumps({"B_D": d.B_D, "u_bound": d.u_bound, "B_hv": d.B_hv, "B_ha": d.B_ha,
+                          "omega_max": d.omega_max, "epsilon_1": d.epsilon_1, "epsilon_2": d.epsilon_2,
+                          "conditions": [{"name": c.name, "text": c.text, "holds": c.holds} for c in d.conditions],
+                          "ok": d.ok}, indent=2))
+        return EXIT_OK if d.ok else EXIT_USAGE
+    T = cfg.robot.torque_limits
+    print(f"{cfg.source}: valid")
+    print(f"  B_dv = {d.B_dv:.4g}  B_da = {d.B_da:.4g}  B_hv = {d.B_hv:.4g}  B_ha = {d.B_ha:.4g}   (25)")
+    print(f"  B_D1 = {d.B_D[0]:.3f}  B_D2 = {d.B_D[1]:.3f}")
+    print(f"  JS-IC can ask for at most |u1| <= {d.u_bound[0]:.3f} of T1 = {T[0]:g} Nm, "
+          f"|u2| <= {d.u_bound[1]:.3f} of T2 = {T[1]:g} Nm")
+    print(f"  omega < {d.omega_max:.4f} rad/s (Assumptions 3-4)")
+    print(f"  beta_P = {d.beta_P:g}  kappa = {d.kappa:g}  B_P = {d.B_P:.4f}")
+    print(f"  epsilon_1 = {d.epsilon_1:.4g} (33)  epsilon_2 = {d.epsilon_2:.4g} (41)")
+    for c in d.conditions:
+        print(f"  [{'ok' if c.holds else 'FAIL'}] {c.name}: {c.text}")
+    if not d.ok:
+        print(f"rtexo: {sum(not c.holds for c in d.conditions)} condition(s) violated", file=sys.stderr)
+        return EXIT_USAGE
+    return EXIT_OK
+
+
+def cmd_bus_load(args) -> int:
+    from rtexo.busload import load_percent, schedule
+    cfg = load_config(args.config)
+    rows = schedule(cfg)
+    load = load_percent(cfg, rows)
+    if args.json:
+        print(json.dumps({"bitrate": cfg.bus.bitrate, "worst_case_percent": load,
+                          "frames": [{"name": r.name, "id": r.frame_id, "bytes": r.length, "bits": r.bits,
+                                      "per_second": r.per_second} for r in rows]}, indent=2))
+    else:
+        print(f"{'frame':<22}{'id':>7}{'bytes':>7}{'bits':>6}{'per s':>9}{'kbit/s':>9}")
+        for r in rows:
+            print(f"{r.name:<22}{r.frame_id:>#7x}{r.length:>7}{r.bits:>6}{r.per_second:>9g}"
+                  f"{r.bits_per_second / 1000:>9.2f}")
+        print(f"worst-case load at {cfg.bus.bitrate / 1e6:g} Mbit/s: {load:.1f} % (limit 70 %)")
+    return EXIT_OK if load <= 70.0 else EXIT_BOUND
+
+
+if __name__ == "__main__":
+    sys.exit(main())

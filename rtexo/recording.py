@@ -1,0 +1,494 @@
+"""Run recordings (SPEC section 7): MCAP files of JSON messages with JSON schemas, so they open in
+Foxglove.
+
+One message per control cycle on ``rtexo/<robot>/state`` (the fields of STATE_FIELDS plus
+``seq``) and on ``rtexo/<robot>/plant/truth`` (TRUTH_FIELDS plus ``seq``), stamped with the
+sample's ``t``; the controller's events (k, kind, text) on ``rtexo/<robot>/event``; the run's
+description in a metadata record ``rtexo.run`` holding ``{"json": json.dumps(meta)}``.
+
+Floats are written as the shortest text that parses back to the same double (non-finite ones as
+null), so reading a recording gives back the simulation's arrays bit for bit.
+
+Chunks are zstd-compressed and handed to the operating system as soon as they are complete, so a
+recorder that is killed mid-run leaves a file readable up to its last complete chunk
+(``read_run(path, allow_truncated=True)``).
+"""
+from __future__ import annotations
+
+import json
+import os
+import struct
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+from typing import Sequence
+
+import msgspec
+import numpy as np
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Metadata, Schema
+from mcap.stream_reader import get_chunk_data_stream
+from mcap.writer import CompressionType, Writer
+
+from rtexo import __version__
+from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS
+from rtexo.simulate import RunResult
+
+META_RECORD = "rtexo.run"
+CHUNK_BYTES = 1 << 20
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def state_topic(robot: str) -> str:
+    return f"rtexo/{robot}/state"
+
+
+def truth_topic(robot: str) -> str:
+    return f"rtexo/{robot}/plant/truth"
+
+
+def event_topic(robot: str) -> str:
+    return f"rtexo/{robot}/event"
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be written or read; str() names the file and the problem."""
+
+
+class TruncatedRecordingError(RecordingError):
+    """A recording that ends before its footer (the recorder was not closed cleanly)."""
+
+    def __init__(self, message: str, readable_state_samples: int):
+        super().__init__(message)
+        self.readable_state_samples = readable_state_samples
+
+
+# ----------------------------------------------------------------------------------------------
+# writing
+
+
+def _json_schema(title: str, description: str, names: Sequence[str]) -> bytes:
+    properties = {name: {"type": "integer"} if name in INT_FIELDS else {"type": ["number", "null"]}
+                  for name in names}
+    properties["seq"] = {"type": "integer", "description": "sequence number; a gap is a lost sample"}
+    return json.dumps({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": [*names, "seq"],
+    }, indent=1).encode()
+
+
+EVENT_SCHEMA = json.dumps({
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "rtexo.Event",
+    "description": "A controller event: a state transition, fault or warning, at controller cycle k "
+                   "(counted from the controller's start, not from RUNNING as the samples' k is).",
+    "type": "object",
+    "properties": {"k": {"type": "integer"}, "kind": {"type": "string"}, "text": {"type": "string"},
+                   "seq": {"type": "integer"}},
+    "required": ["k", "kind", "text", "seq"],
+}, indent=1).encode()
+
+
+def _numpy_scalar(value):
+    """msgspec encodes Python numbers only; numpy scalars become their Python equal."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot record a value of type {type(value).__name__}")
+
+
+class _Channel:
+    """One sample topic: its channel id, field names (``seq`` last) and the integer fields."""
+
+    def __init__(self, writer: Writer, topic: str, schema_name: str, description: str,
+                 names: Sequence[str]):
+        schema_id = writer.register_schema(schema_name, "jsonschema",
+                                           _json_schema(schema_name, description, names))
+        self.id = writer.register_channel(topic, "json", schema_id)
+        self.topic = topic
+        self.names = (*names, "seq")
+        self.int_names = tuple(n for n in names if n in INT_FIELDS)
+        self.count = 0
+
+
+class _ChunkFlushingFile:
+    """An unbuffered file for mcap's Writer, which emits each finished chunk in one write: nothing
+    complete is ever left in a process buffer when the recorder is killed."""
+
+    def __init__(self, path: Path):
+        self._file = open(path, "wb", buffering=0)
+
+    def write(self, data) -> int:
+        view = memoryview(data)
+        while view:
+            view = view[self._file.write(view):]
+        return len(data)
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class RunWriter:
+    """Streams one run into an MCAP file: ``add_state`` / ``add_truth`` per cycle and
+    ``add_event`` per controller event, then ``close``.
+
+    ``meta`` is written first (with ``robot`` added unless present), so even a file cut short says
+    what run it holds. Use as a context manager; the file is closed properly on an exception too.
+    """
+
+    def __init__(self, path: str | os.PathLike, meta: dict, robot: str = "paper2dof", *,
+                 chunk_bytes: int = CHUNK_BYTES):
+        self.path = Path(path)
+        try:
+            self._file = _ChunkFlushingFile(self.path)
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot create the recording ({exc.strerror})") from None
+        self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._writer.start(library=f"rtexo {__version__}")
+        meta = {"robot": robot, **meta}
+        self._writer.add_metadata(META_RECORD, {"json": json.dumps(meta, default=str)})
+        self._state = _Channel(self._writer, state_topic(robot), "rtexo.StateSample",
+                               "Controller state sample of one cycle (SPEC section 7); "
+                               "null is a non-finite number.", STATE_FIELDS)
+        self._truth = _Channel(self._writer, truth_topic(robot), "rtexo.PlantTruth",
+                               "Plant ground truth of one cycle; null is a non-finite number.",
+                               TRUTH_FIELDS)
+        schema_id = self._writer.register_schema("rtexo.Event", "jsonschema", EVENT_SCHEMA)
+        self._event_channel = self._writer.register_channel(event_topic(robot), "json", schema_id)
+        self._events = 0
+        self._encode = msgspec.json.Encoder(enc_hook=_numpy_scalar).encode
+        self._closed = False
+
+    def add_state(self, sample: Sequence, seq: int | None = None) -> None:
+        """One cycle's sample in STATE_FIELDS order; seq defaults to the count of samples so far."""
+        self._add(self._state, sample, seq)
+
+    def add_truth(self, sample: Sequence, seq: int | None = None) -> None:
+        """One cycle's plant truth in TRUTH_FIELDS order; seq as for add_state."""
+        self._add(self._truth, sample, seq)
+
+    def add_event(self, event: tuple[int, str, str], t: float) -> None:
+        """A controller event ``(k, kind, text)`` (rtexo.node), stamped with sample time ``t``."""
+        k, kind, text = event
+        stamp = int(round(t * 1e9))
+        message = self._encode({"k": int(k), "kind": str(kind), "text": str(text), "seq": self._events})
+        self._writer.add_message(self._event_channel, stamp, message, stamp, self._events & 0xFFFFFFFF)
+        self._events += 1
+
+    def _add(self, channel: _Channel, sample: Sequence, seq: int | None) -> None:
+        names = channel.names
+        if len(sample) != len(names) - 1:
+            raise ValueError(f"{channel.topic}: a sample has {len(names) - 1} values "
+                             f"({', '.join(names[:-1])}), got {len(sample)}")
+        if seq is None:
+            seq = channel.count
+        channel.count += 1
+        message = dict(zip(names, sample))
+        message["seq"] = seq
+        for name in channel.int_names:
+            message[name] = int(message[name])
+        stamp = int(round(sample[0] * 1e9))
+        self._writer.add_message(channel.id, stamp, self._encode(message), stamp, seq & 0xFFFFFFFF)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> "RunWriter":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+def write_run(path: str | os.PathLike, result: RunResult, meta: dict, robot: str = "paper2dof", *,
+              chunk_bytes: int = CHUNK_BYTES) -> None:
+    """Record a finished run. The stored meta is ``meta`` with the result's controller, wearer,
+    counters and wall_seconds filled in where ``meta`` does not give them, so read_run gives the
+    whole RunResult back.
+
+    Events carry the controller's own cycle number k; they are stamped k * dt (dt from
+    ``meta["dt"]``, else from the samples' t), which runs ahead of the samples' t by the cycles
+    spent before RUNNING: RunResult does not say how many.
+    """
+    meta = {"controller": result.controller, "wearer": result.wearer, "counters": result.counters,
+            "wall_seconds": result.wall_seconds, **meta}
+    states, truths = result.state.tolist(), result.truth.tolist()
+    t = STATE_FIELDS.index("t")
+    dt = meta.get("dt") or (states[1][t] - states[0][t] if len(states) > 1 else 0.0)
+    events = sorted(((event[0] * dt, event) for event in result.events), key=lambda item: item[0])
+    pending = 0
+    with RunWriter(path, meta, robot, chunk_bytes=chunk_bytes) as writer:
+        # interleaved by time, as a live recorder sees them, so every chunk covers one time span
+        for i in range(max(len(states), len(truths))):
+            if i < len(states):
+                while pending < len(events) and events[pending][0] <= states[i][t]:
+                    writer.add_event(events[pending][1], events[pending][0])
+                    pending += 1
+                writer.add_state(states[i])
+            if i < len(truths):
+                writer.add_truth(truths[i])
+        for stamp, event in events[pending:]:
+            writer.add_event(event, stamp)
+
+
+# ----------------------------------------------------------------------------------------------
+# reading
+
+
+def _row_type(name: str, names: Sequence[str]) -> type:
+    # a field missing from a message (an older recording) reads as nan, like a null
+    fields = [(n, float | None, None) for n in names] + [("seq", int | None, None)]
+    return msgspec.defstruct(name, fields, forbid_unknown_fields=False)
+
+
+class _EventRow(msgspec.Struct):
+    k: int
+    kind: str
+    text: str
+
+
+_EVENT_ROWS = msgspec.json.Decoder(list[_EventRow])
+_STATE_ROWS = msgspec.json.Decoder(list[_row_type("StateRow", STATE_FIELDS)])
+_TRUTH_ROWS = msgspec.json.Decoder(list[_row_type("TruthRow", TRUTH_FIELDS)])
+_READ_ERRORS = (McapError, struct.error, zstandard.ZstdError, EOFError, ValueError, UnicodeDecodeError)
+
+
+@dataclass
+class _Scan:
+    """What one pass over a recording found."""
+    meta: dict | None = None
+    channels: dict[int, Channel] = field(default_factory=dict)
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    messages: dict[int, list[bytes]] = field(default_factory=dict)
+    complete: bool = False
+    good_bytes: int = 0          # end of the last record read whole
+    size: int = 0
+    problem: str = ""
+
+
+def _open(path: Path):
+    try:
+        handle = open(path, "rb")
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise RecordingError(f"{path}: is a directory, not a recording") from None
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot open ({exc.strerror})") from None
+    if handle.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        handle.close()
+        raise RecordingError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
+    handle.seek(0)
+    return handle
+
+
+def _parse_meta(path: Path, record: Metadata) -> dict:
+    try:
+        meta = json.loads(record.metadata["json"])
+    except (KeyError, ValueError):
+        raise RecordingError(f"{path}: the {META_RECORD} metadata record has no valid 'json' entry") from None
+    if not isinstance(meta, dict):
+        raise RecordingError(f"{path}: the {META_RECORD} metadata is not a JSON object")
+    return meta
+
+
+def _scan(path: Path, *, messages: bool = True) -> _Scan:
+    """Read records in file order up to the footer or the first damage, keeping message payloads.
+
+    The framing (opcode, length, body) is walked here rather than by mcap's StreamReader, which
+    builds an object per message and per message-index entry: this reads a 36 s run in about half
+    the time, and a cut-off record is simply where reading stops. Schema, channel, chunk and
+    metadata bodies are parsed by mcap's own record classes.
+    """
+    scan = _Scan()
+    with _open(path) as handle:
+        scan.size = os.fstat(handle.fileno()).st_size
+        position = scan.good_bytes = handle.seek(len(MCAP_MAGIC))
+        while True:
+            head = handle.read(9)
+            if len(head) < 9:
+                scan.problem = "the file ends mid-record" if head else "the file ends without a footer"
+                break
+            opcode, length = _RECORD_HEAD.unpack(head)
+            body = handle.read(length) if position + 9 + length <= scan.size else b""
+            if len(body) < length:
+                scan.problem = f"the file ends inside a {_record_name(opcode)} record"
+                break
+            try:
+                if opcode == Opcode.CHUNK:
+                    if messages:
+                        _take_chunk(scan, Chunk.read(_stream(body)))
+                elif opcode == Opcode.METADATA:
+                    record = Metadata.read(_stream(body))
+                    if record.name == META_RECORD:
+                        scan.meta = _parse_meta(path, record)
+                        if not messages:
+                            return scan
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                    _take_record(scan, opcode, body)
+            except RecordingError:
+                raise
+            except _READ_ERRORS as exc:
+                scan.problem = f"a damaged {_record_name(opcode)} record ({exc or type(exc).__name__})"
+                break
+            position = scan.good_bytes = position + 9 + length
+            if opcode == Opcode.FOOTER:
+                scan.complete = True
+                break
+    return scan
+
+
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_CHANNEL = struct.Struct("<H")
+
+
+def _record_name(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name.lower().replace("_", " ")
+    except ValueError:
+        return f"unknown (opcode {opcode:#x})"
+
+
+def _stream(body: bytes) -> ReadDataStream:
+    return ReadDataStream(BytesIO(body))
+
+
+def _take_chunk(scan: _Scan, chunk: Chunk) -> None:
+    """All records of a chunk whose data is whole (CRC-checked), or none of them."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)
+    records, position = [], 0
+    while position < size:
+        if position + 9 > size:
+            raise McapError("a record header runs past the end of its chunk")
+        opcode, length = _RECORD_HEAD.unpack_from(data, position)
+        position += 9
+        if position + length > size:
+            raise McapError("a record runs past the end of its chunk")
+        records.append((opcode, data[position:position + length]))
+        position += length
+    for opcode, body in records:
+        _take_record(scan, opcode, body)
+
+
+def _take_record(scan: _Scan, opcode: int, body: bytes) -> None:
+    if opcode == Opcode.MESSAGE:
+        # channel_id u16, sequence u32, log_time u64, publish_time u64, then the payload
+        (channel_id,) = _MESSAGE_CHANNEL.unpack_from(body)
+        scan.messages.setdefault(channel_id, []).append(body[22:])
+    elif opcode == Opcode.CHANNEL:
+        channel = Channel.read(_stream(body))
+        scan.channels[channel.id] = channel
+    elif opcode == Opcode.SCHEMA:
+        schema = Schema.read(_stream(body))
+        scan.schemas[schema.id] = schema
+
+
+def _decode(path: Path, scan: _Scan, topic: str, decoder: msgspec.json.Decoder) -> list:
+    ids = [c.id for c in scan.channels.values() if c.topic == topic]
+    for i in ids:
+        if scan.channels[i].message_encoding != "json":
+            raise RecordingError(f"{path}: topic {topic} is encoded as "
+                                 f"{scan.channels[i].message_encoding!r}, expected 'json'")
+    payloads = [data for i in ids for data in scan.messages.get(i, ())]
+    try:
+        return decoder.decode(b"[" + b",".join(payloads) + b"]")
+    except msgspec.DecodeError as exc:
+        raise RecordingError(f"{path}: a message on {topic} is not valid ({exc})") from None
+
+
+def _rows(path: Path, scan: _Scan, topic: str, decoder: msgspec.json.Decoder,
+          names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """-> (values in `names` order, float64 with nan for null; seq numbers, -1 where absent)."""
+    rows = _decode(path, scan, topic, decoder)
+    to_tuple = msgspec.structs.astuple
+    table = np.array([to_tuple(row) for row in rows], dtype=np.float64).reshape(len(rows), len(names) + 1)
+    seq = np.array([-1 if row.seq is None else row.seq for row in rows], dtype=np.int64)
+    return table[:, :-1].copy(), seq
+
+
+def _robot(path: Path, scan: _Scan, robot: str | None) -> str:
+    if robot is None and scan.meta is not None:
+        robot = scan.meta.get("robot")
+    if robot is not None:
+        return robot
+    robots = sorted({c.topic.split("/")[1] for c in scan.channels.values()
+                     if c.topic.startswith("rtexo/") and c.topic.endswith("/state")})
+    if len(robots) != 1:
+        raise RecordingError(f"{path}: cannot tell which robot to read "
+                             f"({'no rtexo/<robot>/state topic' if not robots else 'topics for ' + ', '.join(robots)}); "
+                             "pass robot=")
+    return robots[0]
+
+
+def _load(path: str | os.PathLike, robot: str | None, allow_truncated: bool):
+    path = Path(path)
+    scan = _scan(path)
+    if not scan.complete and not allow_truncated:
+        try:
+            readable = len(_rows(path, scan, state_topic(_robot(path, scan, robot)), _STATE_ROWS,
+                                 STATE_FIELDS)[0])
+        except RecordingError:
+            readable = 0
+        raise TruncatedRecordingError(
+            f"{path}: recording is truncated: it ends after byte {scan.good_bytes} of {scan.size} "
+            f"without a footer ({scan.problem}), so it was not closed cleanly; "
+            f"{readable} state samples in complete chunks are readable", readable)
+    if scan.meta is None:
+        raise RecordingError(f"{path}: no {META_RECORD} metadata record (not an rtexo recording?)")
+    robot = _robot(path, scan, robot)
+    state, state_seq = _rows(path, scan, state_topic(robot), _STATE_ROWS, STATE_FIELDS)
+    truth, _ = _rows(path, scan, truth_topic(robot), _TRUTH_ROWS, TRUTH_FIELDS)
+    events = [(e.k, e.kind, e.text) for e in _decode(path, scan, event_topic(robot), _EVENT_ROWS)]
+    return scan, state, state_seq, truth, events
+
+
+def read_run(path: str | os.PathLike, robot: str | None = None, *,
+             allow_truncated: bool = False) -> RunResult:
+    """Read a recording back into a RunResult (arrays in STATE_FIELDS / TRUTH_FIELDS order).
+
+    A file cut short (no footer) raises TruncatedRecordingError unless ``allow_truncated``, which
+    returns the samples of every complete chunk. ``robot`` defaults to the recorded one.
+    """
+    scan, state, _, truth, events = _load(path, robot, allow_truncated)
+    meta = scan.meta
+    if "controller" not in meta:
+        raise RecordingError(f"{path}: the {META_RECORD} metadata names no controller")
+    return RunResult(meta["controller"], state, truth, meta.get("wearer", {}),
+                     float(meta.get("wall_seconds", 0.0)), meta.get("counters", {}), events)
+
+
+def read_meta(path: str | os.PathLike) -> dict:
+    """The meta dict a recording was written with (plus ``robot``); reads only up to it."""
+    path = Path(path)
+    scan = _scan(path, messages=False)
+    if scan.meta is None:
+        why = f" before the file ends ({scan.problem})" if scan.problem else ""
+        raise RecordingError(f"{path}: no {META_RECORD} metadata record{why} (not an rtexo recording?)")
+    return scan.meta
+
+
+def count_sequence_gaps(path: str | os.PathLike, robot: str | None = None, *,
+                        allow_truncated: bool = False) -> int:
+    """Lost samples: seq numbers missing between the first and last state sample recorded."""
+    seq = _load(path, robot, allow_truncated)[2]
+    seq = np.unique(seq[seq >= 0])
+    return 0 if len(seq) == 0 else int(seq[-1] - seq[0] + 1 - len(seq))

@@ -1,0 +1,274 @@
+"""Recordings (SPEC section 7): MCAP with JSON schemas, bit-exact round trips, CSV export, files
+cut short by a killed recorder, and the export command's errors."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS
+from rtexo.recording import (RecordingError, RunWriter, TruncatedRecordingError, count_sequence_gaps,
+                             event_topic, read_meta, read_run, state_topic, truth_topic, write_run)
+from rtexo.simulate import RunResult, simulate
+from tools.telemetry import main as telemetry
+
+ROBOT = "paper2dof"
+META = {"controller": "jsic", "config": "config/paper.yaml", "mode": "simulate"}
+
+
+@pytest.fixture(scope="module")
+def run(cfg):
+    return simulate(cfg, "jsic", duration=0.5)
+
+
+@pytest.fixture(scope="module")
+def recording(run, tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "run.mcap"
+    write_run(path, run, META, robot=ROBOT)
+    return path
+
+
+def bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
+
+
+def test_round_trip_is_bit_exact(run, recording):
+    back = read_run(recording)
+    cycles = run.state.shape[0]
+    assert cycles >= 500                                  # 0.5 s RUNNING, then the graceful stop
+    assert back.state.shape == run.state.shape == (cycles, len(STATE_FIELDS))
+    assert back.truth.shape == run.truth.shape == (cycles, len(TRUTH_FIELDS))
+    assert back.state.dtype == back.truth.dtype == np.float64
+    for name in STATE_FIELDS:
+        assert np.array_equal(back.column(name), run.column(name), equal_nan=True), name
+    for name in TRUTH_FIELDS:
+        assert np.array_equal(back.truth_column(name), run.truth_column(name), equal_nan=True), name
+    assert np.array_equal(bits(back.state), bits(run.state))       # -0.0 and the last ulp too
+    assert np.array_equal(bits(back.truth), bits(run.truth))
+    assert back.controller == "jsic"
+    assert back.wearer == run.wearer and back.wearer["model"] == "synthetic"
+    assert back.counters == run.counters and back.wall_seconds == run.wall_seconds
+    assert back.events == run.events and any("RUNNING" in text for _, _, text in back.events)
+
+
+def test_meta_is_stored_as_one_json_string(recording):
+    meta = read_meta(recording)
+    assert meta["config"] == "config/paper.yaml" and meta["mode"] == "simulate"
+    assert meta["robot"] == ROBOT and meta["controller"] == "jsic"
+    with open(recording, "rb") as f:
+        (record,) = list(make_reader(f).iter_metadata())
+    assert record.name == "rtexo.run" and list(record.metadata) == ["json"]
+    assert json.loads(record.metadata["json"]) == meta
+
+
+def test_channels_carry_json_schemas_foxglove_can_use(run, recording):
+    with open(recording, "rb") as f:
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    by_topic = {c.topic: c for c in summary.channels.values()}
+    assert set(by_topic) == {state_topic(ROBOT), truth_topic(ROBOT), event_topic(ROBOT)}
+    assert by_topic[state_topic(ROBOT)].topic == "rtexo/paper2dof/state"
+    assert by_topic[truth_topic(ROBOT)].topic == "rtexo/paper2dof/plant/truth"
+    for topic, names in ((state_topic(ROBOT), STATE_FIELDS), (truth_topic(ROBOT), TRUTH_FIELDS)):
+        channel = by_topic[topic]
+        schema = summary.schemas[channel.schema_id]
+        assert channel.message_encoding == "json"
+        assert schema.encoding == "jsonschema"
+        doc = json.loads(schema.data)
+        assert doc["type"] == "object"
+        assert list(doc["properties"]) == [*names, "seq"]
+        for name in names:
+            want = "integer" if name in INT_FIELDS else ["number", "null"]
+            assert doc["properties"][name]["type"] == want, name
+        assert summary.statistics.channel_message_counts[channel.id] == run.state.shape[0]
+    events = by_topic[event_topic(ROBOT)]
+    assert events.message_encoding == "json" and summary.schemas[events.schema_id].encoding == "jsonschema"
+    assert list(json.loads(summary.schemas[events.schema_id].data)["properties"]) == ["k", "kind", "text", "seq"]
+
+
+def run_rows(path) -> list:
+    with open(path, "rb") as f:
+        return [(m.log_time, m.publish_time, json.loads(m.data))
+                for _, _, m in make_reader(f).iter_messages(topics=[state_topic(ROBOT)])]
+
+
+def test_messages_are_one_per_cycle_with_ints_as_ints_and_time_from_t(run, recording):
+    messages = run_rows(recording)
+    assert len(messages) == run.state.shape[0]
+    log_time, publish_time, sample = messages[123]
+    assert sample["seq"] == 123 and sample["k"] == run.column("k")[123]
+    assert log_time == publish_time == round(run.column("t")[123] * 1e9) == 123_000_000
+    for name in INT_FIELDS:
+        assert type(sample[name]) is int, name
+    assert type(sample["q1"]) is float and sample["q1"] == run.column("q1")[123]
+
+
+def test_non_finite_floats_are_null_and_read_back_as_nan(run, tmp_path):
+    state = run.state.copy()
+    state[7, STATE_FIELDS.index("u1")] = np.nan
+    state[8, STATE_FIELDS.index("u2")] = np.inf
+    state[9, STATE_FIELDS.index("q1")] = -0.0
+    path = tmp_path / "odd.mcap"
+    write_run(path, RunResult("jsic", state, run.truth), {})
+    with open(path, "rb") as f:
+        payloads = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[state_topic(ROBOT)])]
+    assert payloads[7]["u1"] is None and payloads[8]["u2"] is None
+    back = read_run(path).state
+    assert np.isnan(back[7, STATE_FIELDS.index("u1")]) and np.isnan(back[8, STATE_FIELDS.index("u2")])
+    assert np.signbit(back[9, STATE_FIELDS.index("q1")])
+    state[8, STATE_FIELDS.index("u2")] = np.nan                  # JSON has no infinity
+    assert np.array_equal(back, state, equal_nan=True)
+
+
+def test_csv_export_has_the_spec_header_and_exact_values(run, recording, tmp_path):
+    out = tmp_path / "run.csv"
+    assert telemetry(["export", str(recording), "--csv", str(out)]) == 0
+    lines = out.read_text(encoding="ascii").splitlines()
+    assert lines[0] == ",".join(STATE_FIELDS)
+    assert lines[0].startswith("t,k,q1,q2,dq1,dq2,qd1,qd2,dqd1,dqd2,ddqd1,ddqd2,qe1,qe2,dqe1,dqe2,"
+                               "ddqe1,ddqe2,xi1,xi2,dxi1,dxi2,tau_e1,tau_e2,u1,u2,tau1,tau2")
+    assert len(lines) == 1 + run.state.shape[0]
+    cells = [line.split(",") for line in lines[1:]]
+    k = STATE_FIELDS.index("k")
+    assert cells[42][k] == str(int(run.column("k")[42])) == "42"      # integers without ".0"
+    parsed = np.array([[float(c) for c in row] for row in cells])
+    assert np.array_equal(bits(parsed), bits(run.state))
+
+
+def test_truth_export_and_identical_bytes_for_identical_recordings(run, recording, tmp_path):
+    first, second = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert telemetry(["export", str(recording), "--csv", str(first)]) == 0
+    again = tmp_path / "again.mcap"
+    write_run(again, run, META, robot=ROBOT)
+    assert telemetry(["export", str(again), "--csv", str(second)]) == 0
+    assert first.read_bytes() == second.read_bytes()
+    truth = tmp_path / "truth.csv"
+    assert telemetry(["export", str(recording), "--truth", "--csv", str(truth)]) == 0
+    lines = truth.read_text().splitlines()
+    assert lines[0] == ",".join(TRUTH_FIELDS) and len(lines) == 1 + run.truth.shape[0]
+    assert np.array_equal(np.array([[float(c) for c in line.split(",")] for line in lines[1:]]), run.truth)
+
+
+@pytest.fixture(scope="module")
+def truncated(run, tmp_path_factory):
+    """A recording in small chunks, cut at half its bytes, like a recorder killed mid-run."""
+    folder = tmp_path_factory.mktemp("cut")
+    whole = folder / "whole.mcap"
+    write_run(whole, run, META, robot=ROBOT, chunk_bytes=32 * 1024)
+    data = whole.read_bytes()
+    cut = folder / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    return cut
+
+
+def test_a_truncated_recording_is_refused_by_default_with_what_is_left(run, truncated):
+    with pytest.raises(TruncatedRecordingError) as caught:
+        read_run(truncated)
+    message = str(caught.value)
+    assert str(truncated) in message and "truncated" in message and "not closed cleanly" in message
+    assert 0 < caught.value.readable_state_samples < run.state.shape[0]
+    assert f"{caught.value.readable_state_samples} state samples" in message
+
+
+def test_a_truncated_recording_reads_up_to_its_last_complete_chunk(run, truncated):
+    with pytest.raises(TruncatedRecordingError) as caught:
+        read_run(truncated)
+    part = read_run(truncated, allow_truncated=True)
+    n = part.state.shape[0]
+    assert n == caught.value.readable_state_samples
+    cycles = run.state.shape[0]
+    assert 0.3 * cycles < n < 0.7 * cycles              # about half, whole chunks only
+    assert np.array_equal(bits(part.state), bits(run.state[:n]))
+    m = part.truth.shape[0]
+    assert abs(m - n) <= 1 and np.array_equal(part.truth, run.truth[:m])
+    assert read_meta(truncated)["controller"] == "jsic"             # meta is written first
+
+
+def test_export_of_a_truncated_recording_needs_allow_truncated(truncated, tmp_path, capsys):
+    out = tmp_path / "part.csv"
+    assert telemetry(["export", str(truncated), "--csv", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rtexo-telemetry: error: ") and "--allow-truncated" in err and not out.exists()
+    assert telemetry(["export", str(truncated), "--allow-truncated", "--csv", str(out)]) == 0
+    assert "warning" in capsys.readouterr().err
+    n = read_run(truncated, allow_truncated=True).state.shape[0]
+    assert len(out.read_text().splitlines()) == 1 + n
+
+
+def test_a_live_recording_is_readable_up_to_its_last_complete_chunk(run, tmp_path):
+    # the writer stays open, as a recorder does until it is killed: complete chunks are on disk
+    path = tmp_path / "live.mcap"
+    writer = RunWriter(path, META, ROBOT, chunk_bytes=16 * 1024)
+    for state, truth in zip(run.state.tolist(), run.truth.tolist()):
+        writer.add_state(state)
+        writer.add_truth(truth)
+    cycles = run.state.shape[0]
+    try:
+        part = read_run(path, allow_truncated=True)
+        # only the chunk being filled is missing: 16 KiB hold about 14 cycles of ~1.1 kB each
+        assert cycles - 30 <= part.state.shape[0] < cycles
+        assert np.array_equal(part.state, run.state[: part.state.shape[0]])
+    finally:
+        writer.close()
+    assert read_run(path).state.shape[0] == cycles
+
+
+def test_sequence_gaps_count_lost_samples(run, tmp_path):
+    path = tmp_path / "gaps.mcap"
+    lost = {10, 11, 57}
+    with RunWriter(path, META, ROBOT) as writer:
+        for seq, state in enumerate(run.state.tolist()[:100]):
+            if seq not in lost:
+                writer.add_state(state, seq=seq)
+    assert count_sequence_gaps(path) == 3
+    assert read_run(path).state.shape[0] == 97
+
+
+def test_no_gaps_in_a_complete_run(recording):
+    assert count_sequence_gaps(recording) == 0
+
+
+def test_a_sample_of_the_wrong_width_is_refused(tmp_path):
+    with RunWriter(tmp_path / "w.mcap", META, ROBOT) as writer:
+        with pytest.raises(ValueError, match=f"rtexo/paper2dof/state: a sample has {len(STATE_FIELDS)} values"):
+            writer.add_state((0.0, 1))
+
+
+@pytest.mark.parametrize("make, problem", [
+    (lambda p: None, "no such file"),
+    (lambda p: p.write_text("t,k\n0.0,0\n"), "not an MCAP file"),
+    (lambda p: p.write_bytes(b""), "not an MCAP file"),
+])
+def test_unreadable_files_raise_recording_error_naming_them(tmp_path, make, problem):
+    path = tmp_path / "run.mcap"
+    make(path)
+    with pytest.raises(RecordingError, match=problem) as caught:
+        read_run(path)
+    assert str(path) in str(caught.value)
+    with pytest.raises(RecordingError, match=problem):
+        read_meta(path)
+
+
+def test_export_errors_are_one_line_and_exit_2(recording, tmp_path, capsys):
+    missing = tmp_path / "missing.mcap"
+    assert telemetry(["export", str(missing), "--csv", str(tmp_path / "out.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"rtexo-telemetry: error: {missing}: no such file\n"
+    not_mcap = tmp_path / "notes.txt"
+    not_mcap.write_text("hello\n")
+    assert telemetry(["export", str(not_mcap), "--csv", str(tmp_path / "out.csv")]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+    assert telemetry(["export", str(recording), "--csv", str(tmp_path / "no" / "such" / "dir.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rtexo-telemetry: error: --csv ") and "cannot write" in err
+    assert "Traceback" not in err
+
+
+def test_help_teaches_with_examples(capsys):
+    assert telemetry(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "rtexo-telemetry export out/simulate/run.mcap --csv run.csv" in out
+    assert "export" in out and "report" in out and "plot" in out
+    assert telemetry(["export"]) == 2
+    assert "RUN.mcap" in capsys.readouterr().err

@@ -1,0 +1,147 @@
+"""The paper run end to end: the rtexo CLI simulates config/paper.yaml in one process, and the
+exported CSV is checked against the paper's equations recomputed here independently."""
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtexo.config import load_config
+from rtexo.fields import STATE_FIELDS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "rtexo", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=300)
+
+
+def _export(mcap: Path, csv_path: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "tools.telemetry", "export", str(mcap), "--csv", str(csv_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open() as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = np.array([[float(v) for v in row] for row in reader])
+    return {name: rows[:, i] for i, name in enumerate(header)}, header
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    res = _run("simulate", "--config", "config/paper.yaml", "--out", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr
+    _export(out / "run.mcap", out / "run.csv")
+    cols, header = _read_csv(out / "run.csv")
+    return out, cols, header
+
+
+def test_outputs_written(paper_run):
+    out, _, header = paper_run
+    for name in ("run.mcap", "report.json", "report.md", "fig1_muscle_torque.png", "fig2_errors.png",
+                 "fig3_torques.png", "fig4_impedance.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert tuple(header[: len(STATE_FIELDS)]) == STATE_FIELDS
+
+
+def test_jsic_meets_the_paper_bounds(paper_run):
+    _, c, _ = paper_run
+    cfg = load_config()
+    T1, T2 = cfg.robot.torque_limits
+    running = c["state"] == 3
+    assert running.sum() == 36000 and np.all(np.diff(c["t"][running]) > 0)
+    assert c["state"][-1] == 5                                                  # STOPPED at the end
+    assert np.max(np.abs(c["u1"])) < T1 and np.max(np.abs(c["u2"])) < T2      # the law itself, not the clamp
+    assert np.max(np.abs(c["qe2"])) <= 0.85
+    last = running & (c["t"] >= 31.0)
+    assert np.max(np.abs(c["xi1"][last])) < 1e-3 and np.max(np.abs(c["xi2"][last])) < 1e-3
+    # the wearer really pushes: the estimate reaches most of the 8.5 Nm bound, never beyond it
+    assert 7.5 < np.max(c["tau_e2"]) < 8.5
+    assert np.all(c["tau_e1"] == 0.0)
+
+
+def _sig_s(x, L, M):
+    y = np.array(x, dtype=float)
+    out = np.where(np.abs(y) <= L, y, np.sign(y) * L + (M - L) * np.tanh((y - np.sign(y) * L) / (M - L)))
+    return out
+
+
+def test_columns_satisfy_equations_15_14_21_22(paper_run):
+    """Recompute (15), (14), (21)-(22) from the CSV alone with the paper's formulas."""
+    _, cols, _ = paper_run
+    law_ran = (cols["state"] == 3) | (cols["state"] == 4)          # RUNNING and STOPPING rows
+    c = {name: v[law_ran] for name, v in cols.items()}
+    running = c["state"] == 3
+    cfg = load_config()
+    th = cfg.robot.theta
+    imp = cfg.impedance
+    g = cfg.controllers.jsic
+
+    def close(a, b):
+        scale = np.maximum(1.0, np.maximum(np.abs(a), np.abs(b)))
+        return np.max(np.abs(a - b) / scale)
+
+    for i in (1, 2):
+        # (15): xi = q - q_d - q_e ; xi' = q' - (q_d' + q_e')
+        assert close(c[f"xi{i}"], c[f"q{i}"] - c[f"qd{i}"] - c[f"qe{i}"]) < 1e-6
+        assert close(c[f"dxi{i}"], c[f"dq{i}"] - c[f"dqd{i}"] - c[f"dqe{i}"]) < 1e-6
+        # (14): H_E q_e'' + D_E q_e' + K_E q_e = tau_e
+        lhs = imp.H_E[i - 1] * c[f"ddqe{i}"] + imp.D_E[i - 1] * c[f"dqe{i}"] + imp.K_E[i - 1] * c[f"qe{i}"]
+        assert close(lhs, c[f"tau_e{i}"]) < 1e-6
+    # (48)-(49)
+    w = cfg.trajectory.omega
+    tr = c["t"][running]
+    assert close(c["qd1"][running], math.pi / 2 + np.sin(w * tr)) < 1e-9
+    assert close(c["qd2"][running], np.cos(w * tr)) < 1e-9
+    # (21)-(22) with Y(q, q_h', q_h'') theta = H q_h'' + C(q, q_h') q_h' + F q_h' + g
+    q1, q2 = c["q1"], c["q2"]
+    v1, v2 = c["dqd1"] + c["dqe1"], c["dqd2"] + c["dqe2"]
+    a1, a2 = c["ddqd1"] + c["ddqe1"], c["ddqd2"] + c["ddqe2"]
+    c2, s2 = np.cos(q2), np.sin(q2)
+    H11, H12, H22 = th[0] + 2 * th[1] * c2, th[1] * c2 + th[2], th[2]
+    h = -th[1] * s2
+    Cv1 = h * v2 * v1 + h * (v1 + v2) * v2
+    Cv2 = -h * v1 * v1
+    g1 = th[5] * np.sin(q1) + th[6] * np.sin(q1 + q2)
+    g2 = th[6] * np.sin(q1 + q2)
+    Y1 = H11 * a1 + H12 * a2 + Cv1 + th[3] * v1 + g1
+    Y2 = H12 * a1 + H22 * a2 + Cv2 + th[4] * v2 + g2
+    for i, Y in ((1, Y1), (2, Y2)):
+        sP = _sig_s(g.K_P[i - 1] * c[f"xi{i}"], g.L_P[i - 1], g.M_P[i - 1])
+        sD = np.clip(g.K_D[i - 1] * c[f"dxi{i}"], -g.M_D[i - 1], g.M_D[i - 1])
+        u = -sP - sD + Y + c[f"tau_e{i}"]
+        assert close(c[f"u{i}"], u) < 1e-6
+        T = cfg.robot.torque_limits[i - 1]
+        assert close(c[f"tau{i}"], T * np.clip(c[f"u{i}"] / T, -1, 1)) < 1e-12     # (3)
+
+
+def test_command_acts_one_cycle_later(tmp_path):
+    """SPEC 2: a command computed in cycle k acts on [k+1, k+2] (plant truth: applied torque)."""
+    from rtexo.simulate import simulate
+    r = simulate(load_config(), "jsic", duration=0.05)
+    applied = r.truth_column("tau1")
+    commanded = r.column("tau1")
+    assert applied[0] == 0.0
+    # the drive applies the command as carried by the frame: 0.01 Nm resolution
+    np.testing.assert_allclose(applied[1:], commanded[:-1], atol=0.005 + 1e-12)
+
+
+def test_same_command_twice_gives_identical_csv(tmp_path):
+    exports = []
+    for n in (1, 2):
+        out = tmp_path / f"run{n}"
+        res = _run("simulate", "--duration", "3", "--out", str(out), "--quiet", "--no-figures")
+        assert res.returncode == 0, res.stderr
+        _export(out / "run.mcap", out / "run.csv")
+        exports.append((out / "run.csv").read_bytes())
+    assert exports[0] == exports[1] and len(exports[0]) > 100_000

@@ -1,0 +1,1 @@
+"""Operator tools around the controller: telemetry export, reports and figures from recordings."""
