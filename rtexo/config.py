@@ -319,7 +319,13 @@ def _build(cls: type, raw: Any, source: str, path: str, skip: set[str] = frozens
         raise ConfigError(source, path or "(top level)", f"a mapping of {cls.__name__} fields", raw)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in skip}
-    keys = {_YAML_ALIASES.get(k, k) if isinstance(k, str) else k: k for k in raw}
+    # YAML spellings of Python keywords map to the field; the Python-side name is not a YAML key
+    keys = {_YAML_ALIASES.get(k, k) if isinstance(k, str) else k: k for k in raw
+            if not (isinstance(k, str) and k in _YAML_ALIASES_INV)}
+    python_side = [k for k in raw if isinstance(k, str) and k in _YAML_ALIASES_INV]
+    if python_side:
+        raise ConfigError(source, _join(path, python_side[0]),
+                          f"the key {_YAML_ALIASES_INV[python_side[0]]!r} (not {python_side[0]!r})", "an unknown key")
     unknown = [orig for name, orig in keys.items() if name not in fields]
     if unknown:
         known = ", ".join(_YAML_ALIASES_INV.get(n, n) for n in fields)

@@ -29,9 +29,12 @@ def sigma_s(x: float, L: float, M: float) -> float:
         return x
     if M == L:
         return L if x > 0 else -L
+    # clamped: once tanh rounds to 1.0, L + (M - L) tanh can exceed M by an ulp (Definition 1(b))
     if x > 0:
-        return L + (M - L) * math.tanh((x - L) / (M - L))
-    return -L + (M - L) * math.tanh((x + L) / (M - L))
+        y = L + (M - L) * math.tanh((x - L) / (M - L))
+        return y if y < M else M
+    y = -L + (M - L) * math.tanh((x + L) / (M - L))
+    return y if y > -M else -M
 
 
 def sigma_s_prime(x: float, L: float, M: float) -> float:

@@ -47,7 +47,10 @@ _nmt = struct.Struct("<BB")
 
 
 def _raw(value: float, scale: float, lim: tuple[int, int]) -> int:
-    r = round(value / scale)
+    x = value / scale
+    if not -9e18 < x < 9e18:              # inf saturates; NaN encodes as 0 (never a crash)
+        return 0 if x != x else (lim[1] if x > 0 else lim[0])
+    r = round(x)
     return lim[0] if r < lim[0] else (lim[1] if r > lim[1] else r)
 
 
@@ -105,6 +108,7 @@ def quantize_emg(x: float) -> float:
 
 
 def encode_status(statusword: int, torque_actual: float, sync_counter: int, mode: int = 10) -> bytes:
+    mode = -128 if mode < -128 else (127 if mode > 127 else mode)
     return _statusu.pack(statusword & 0xFFFF, _raw(torque_actual, TORQUE_SCALE, _I16), sync_counter & 0xFF, mode)
 
 

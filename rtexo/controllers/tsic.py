@@ -65,10 +65,19 @@ def _inv(A):
 
 
 def damped_inverse(J, delta: float):
-    """(J^T J + delta I)^-1 J^T: the exact inverse away from singularities, bounded near them."""
+    """(J^T J + lambda^2 I)^-1 J^T with a damping that acts only near a singularity: lambda^2 =
+    delta (1 - (s_min / eps)^2) while the smallest singular value s_min < eps = sqrt(delta) * 10,
+    else 0 (the exact inverse). Bounded by 1 / (2 sqrt(lambda^2)) at the singularity."""
     Jt = _t(J)
     JtJ = _mm(Jt, J)
-    return _mm(_inv(((JtJ[0][0] + delta, JtJ[0][1]), (JtJ[1][0], JtJ[1][1] + delta))), Jt)
+    a, b, d = JtJ[0][0], JtJ[0][1], JtJ[1][1]
+    # smallest eigenvalue of J^T J = s_min^2
+    s2 = 0.5 * (a + d) - math.sqrt(max(0.0, 0.25 * (a - d) ** 2 + b * b))
+    eps2 = 100.0 * delta
+    lam2 = delta * (1.0 - s2 / eps2) if s2 < eps2 else 0.0
+    if lam2 == 0.0:
+        return _inv(J)
+    return _mm(_inv(((a + lam2, b), (b, d + lam2))), Jt)
 
 
 def _full_theta(theta_d):

@@ -32,7 +32,7 @@ def read_emg_csv(path: str | Path, muscles: list[str]) -> tuple[np.ndarray, dict
                 header = [h.strip() for h in next(reader)]
             except StopIteration:
                 raise ReplayError(f"{path}: empty file (expected a header with time_s and <muscle>_mV)") from None
-            rows = list(reader)
+            rows = [row for row in reader if row and any(v.strip() for v in row)]
     except FileNotFoundError:
         raise ReplayError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -75,7 +75,7 @@ class ReplayWearer:
         muscles = [m.name for m in cfg.emg.muscles]
         t, channels = read_emg_csv(csv_path, muscles)
         fs = cfg.emg.sample_rate
-        n = int(math.floor((t[-1] - t[0]) * fs)) + 1
+        n = int(math.floor((t[-1] - t[0]) * fs + 1e-9)) + 1
         grid = t[0] + np.arange(n) / fs
         self.signals: list[list[float] | None] = []
         self.mvc: list[float] = []

@@ -1,0 +1,133 @@
+"""rtexo.impedance: the impedance relation (13)-(14) H_E q_e'' + D_E q_e' + K_E q_e = tau_e,
+its exact zero-order-hold discretisation, and the tuning criteria (16)-(18)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from scipy import signal
+
+from rtexo.impedance import ImpedanceFilter
+
+J2 = 1  # joint 2, the one the paper tunes
+
+
+@pytest.fixture(scope="module")
+def imp(cfg):
+    return cfg.impedance
+
+
+def _filter(cfg):
+    i = cfg.impedance
+    return ImpedanceFilter(i.H_E, i.D_E, i.K_E, cfg.cycle.dt)
+
+
+def _step_response(cfg, tau: float, steps: int):
+    f = _filter(cfg)
+    q, v = np.empty(steps + 1), np.empty(steps + 1)
+    q[0], v[0] = f.qe[J2], f.dqe[J2]
+    for n in range(steps):
+        f.advance(J2, tau)
+        q[n + 1], v[n + 1] = f.qe[J2], f.dqe[J2]
+    return q, v
+
+
+def test_paper_values_are_overdamped(imp):
+    h, d, k = imp.H_E[J2], imp.D_E[J2], imp.K_E[J2]
+    assert (h, d, k) == (2.0, 25.0, 10.0)
+    # 2 s^2 + 25 s + 10: discriminant 625 - 80 = 545 > 0, roots (-25 +- 23.345) / 4 = -0.4137, -12.086
+    assert d * d - 4 * h * k == 545.0
+    roots = np.sort(np.roots([h, d, k]))
+    np.testing.assert_allclose(roots, [(-25 - math.sqrt(545)) / 4, (-25 + math.sqrt(545)) / 4], rtol=1e-12)
+
+
+def test_step_response_converges_to_tau_over_k_without_overshoot(cfg):
+    q, v = _step_response(cfg, 8.5, 60_000)             # 60 s at 1 kHz; slow pole 0.4137 1/s
+    assert q[-1] == pytest.approx(8.5 / 10.0, abs=1e-9)  # 0.85 = B_ep
+    assert q.max() <= 0.85 + 1e-12                       # no overshoot
+    assert (np.diff(q) >= -1e-15).all()                  # monotone rise
+    assert (v >= -1e-15).all()
+
+
+def _analytic_step(tau, h, d, k, t):
+    """Closed form of h q'' + d q' + k q = tau, q(0) = q'(0) = 0 (overdamped)."""
+    r1 = (-d + math.sqrt(d * d - 4 * h * k)) / (2 * h)
+    r2 = (-d - math.sqrt(d * d - 4 * h * k)) / (2 * h)
+    K = tau / k
+    q = K * (1 + (r2 * np.exp(r1 * t) - r1 * np.exp(r2 * t)) / (r1 - r2))
+    v = K * r1 * r2 * (np.exp(r1 * t) - np.exp(r2 * t)) / (r1 - r2)
+    return q, v
+
+
+def test_step_response_matches_the_analytic_solution_at_sample_instants(cfg, imp):
+    steps = 20_000
+    q, v = _step_response(cfg, 8.5, steps)
+    t = np.arange(steps + 1) * cfg.cycle.dt
+    qa, va = _analytic_step(8.5, imp.H_E[J2], imp.D_E[J2], imp.K_E[J2], t)
+    np.testing.assert_allclose(q, qa, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(v, va, rtol=0, atol=1e-9)
+
+
+def test_step_response_matches_scipy_lsim(cfg, imp):
+    steps = 10_000
+    q, _ = _step_response(cfg, 8.5, steps)
+    t = np.arange(steps + 1) * cfg.cycle.dt
+    _, y, _ = signal.lsim(([1.0], [imp.H_E[J2], imp.D_E[J2], imp.K_E[J2]]), np.full(steps + 1, 8.5), t)
+    np.testing.assert_allclose(q, y, rtol=0, atol=1e-9)
+
+
+def test_piecewise_constant_torque_matches_zero_order_hold_lsim(cfg, imp):
+    # an EMG-like torque held over each cycle: exact ZOH discretisation is lsim with interp=False
+    steps = 5000
+    tau = 8.5 * np.abs(np.sin(np.arange(steps + 1) * 0.003)) * (0.8 + 0.2 * np.random.default_rng(5).random(steps + 1))
+    f = _filter(cfg)
+    q = np.empty(steps + 1)
+    q[0] = 0.0
+    for n in range(steps):
+        f.advance(J2, float(tau[n]))
+        q[n + 1] = f.qe[J2]
+    t = np.arange(steps + 1) * cfg.cycle.dt
+    _, y, _ = signal.lsim(([1.0], [imp.H_E[J2], imp.D_E[J2], imp.K_E[J2]]), tau, t, interp=False)
+    np.testing.assert_allclose(q, y, rtol=0, atol=1e-9)
+
+
+def test_joints_are_independent(cfg):
+    f = _filter(cfg)
+    for _ in range(100):
+        f.advance(1, 8.5)
+    assert f.qe[0] == 0.0 and f.dqe[0] == 0.0 and f.qe[1] > 0.0
+
+
+@given(qe=st.floats(-2.0, 2.0), dqe=st.floats(-2.0, 2.0), tau=st.floats(-10.0, 10.0), joint=st.sampled_from((0, 1)))
+def test_accel_satisfies_14(cfg, qe, dqe, tau, joint):
+    f = _filter(cfg)
+    f.qe[joint], f.dqe[joint] = qe, dqe
+    h, d, k = f.h[joint], f.d[joint], f.k[joint]
+    a = f.accel(joint, tau)
+    assert h * a + d * dqe + k * qe == pytest.approx(tau, abs=1e-12)
+
+
+def test_accel_along_a_run_satisfies_14(cfg):
+    f = _filter(cfg)
+    worst = 0.0
+    for n in range(3000):
+        tau = 8.5 * math.sin(0.002 * n) ** 2
+        a = f.accel(J2, tau)
+        worst = max(worst, abs(f.h[J2] * a + f.d[J2] * f.dqe[J2] + f.k[J2] * f.qe[J2] - tau))
+        f.advance(J2, tau)
+    assert worst <= 1e-12
+
+
+def test_tuning_criteria_16_17_18_hold_with_equality(cfg, imp):
+    M_e2 = cfg.emg.M_e[J2]
+    h, d, k = imp.H_E[J2], imp.D_E[J2], imp.K_E[J2]
+    # (16) k_E >= M_e / B_ep: 10 >= 8.5 / 0.85 = 10
+    assert k == pytest.approx(M_e2 / imp.B_ep, rel=1e-12) and k >= M_e2 / imp.B_ep * (1 - 1e-12)
+    # (17) h_E >= B_ea / B_ev: 2 >= 0.3 / 0.15 = 2
+    assert h == pytest.approx(imp.B_ea / imp.B_ev, rel=1e-12) and h >= imp.B_ea / imp.B_ev * (1 - 1e-12)
+    # (18) d_E >= 1.25 k_E h_E: 25 >= 1.25 * 10 * 2 = 25
+    assert d == pytest.approx(1.25 * k * h, rel=1e-12) and d >= 1.25 * k * h * (1 - 1e-12)
+    assert (M_e2, imp.B_ep, imp.B_ev, imp.B_ea) == (8.5, 0.85, 0.15, 0.3)
