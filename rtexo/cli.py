@@ -15,6 +15,9 @@ EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_BOUND = 0, 1, 2, 3
 
 EPILOG = """\
 examples:
+  rtexo rehearse --duration 30                     plant + controller as processes over CAN, report
+  rtexo rehearse --mode lockstep --duration 5      deterministic: identical to rtexo simulate
+  rtexo run --bus socketcan:can0                   the controller as a service (CAN master)
   rtexo simulate                                   the paper's run (JS-IC, 36 s) into out/simulate
   rtexo simulate --controller all --out out/cmp    JS-IC, JS-TC and TS-IC side by side (Table 2)
   rtexo simulate --human replay:../shared/data/biceps_bursts_1khz.csv --duration 20
@@ -66,6 +69,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("run", help="the controller as a service on a CAN bus (SYNC master, 1 kHz)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="The CAN master: SYNC every cycle, CiA 402 enable sequence, the control "
+                                   "law with the torque clamp, the fault monitor (SPEC 6) and per-second loop "
+                                   "statistics on stderr. With --duration it stops gracefully after that many "
+                                   "seconds of RUNNING and exits 0; SIGTERM/SIGINT do the same; a fault exits 1.",
+                       epilog="modes: realtime (wall clock, absolute deadlines, missed cycles skipped) or "
+                              "lockstep (as fast as the plant answers, deterministic).")
+    _config_arg(p)
+    p.add_argument("--bus", default=None, metavar="IF:CH",
+                   help="python-can interface:channel, e.g. udp_loopback:239.74.163.2, socketcan:can0 "
+                        "(default: the config's bus)")
+    p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"))
+    p.add_argument("--controller", default="jsic", choices=NAMES)
+    p.add_argument("--duration", type=float, metavar="S", help="seconds of RUNNING, then stop (default: until stopped)")
+    p.add_argument("--record", metavar="FILE.mcap", help="record samples and events to an MCAP file")
+    p.add_argument("--stats", metavar="FILE.json", help="write the run's loop statistics as JSON at exit")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("rehearse", help="plant and controller as processes over CAN: the one-command HIL rehearsal",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Start sim-plant and the controller as separate processes on a private "
+                                   "udp_loopback channel, show progress, stop them and write DIR/run.mcap, "
+                                   "DIR/report.json, DIR/report.md (with loop statistics) and the figures.",
+                       epilog="exit 3 when a safety bound was violated, 1 when a process failed or faulted.")
+    _config_arg(p)
+    p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"))
+    p.add_argument("--controller", default="jsic", choices=NAMES)
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds (default: cycle.duration)")
+    p.add_argument("--human", default=None, metavar="MODEL", help="synthetic or replay:CSV (default: config)")
+    p.add_argument("--faults", default=None, metavar="SPEC", help="faults on the plant's bus (sim-plant --faults)")
+    p.add_argument("--out", default="out/rehearse", metavar="DIR", help="output folder (default: out/rehearse)")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_rehearse)
 
     p = sub.add_parser("check", help="validate a config and print the derived bounds",
                        description="Validate FILE and print the derived numbers of the analysis: B_D of (25), "
@@ -219,6 +259,75 @@ def _print_summary(summary: dict) -> None:
               f"{', '.join(f'{v:.2f}' for v in m.get('max_abs_u', []))} Nm, final |xi| "
               f"{m.get('final_abs_xi', float('nan')):.2e}, "
               + ("bounds OK" if not viol else "VIOLATED: " + "; ".join(viol)))
+
+
+def _duration(value: float | None) -> None:
+    if value is not None and not (0 < value <= 86400):
+        raise UsageError(f"--duration {value:g}: expected seconds in (0, 86400]")
+
+
+def cmd_run(args) -> int:
+    from rtexo.buses import BusSpecError
+    from rtexo.service import run_controller
+    cfg = load_config(args.config)
+    _duration(args.duration)
+    try:
+        return run_controller(cfg, bus=args.bus, mode=args.mode, controller=args.controller,
+                              duration=args.duration, record=args.record, stats_path=args.stats, quiet=args.quiet)
+    except BusSpecError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_rehearse(args) -> int:
+    from rtexo import report
+    from rtexo.rehearse import RehearsalError, rehearse
+    cfg = load_config(args.config)
+    _duration(args.duration)
+    spec = _wearer_spec(args, cfg)
+    if args.faults:
+        from rtexo.buses.faulty import FaultSpec, FaultSpecError
+        try:
+            FaultSpec.parse(args.faults)
+        except FaultSpecError as exc:
+            raise UsageError(str(exc)) from None
+    duration = args.duration if args.duration is not None else cfg.cycle.duration
+    out = Path(args.out)
+    tty = sys.stderr.isatty()
+
+    def progress(who: str, line: str) -> None:
+        if args.quiet:
+            return
+        if who == "controller" and (" t=" in line or "state:" in line or "fault" in line or "warning" in line):
+            print(f"  {line}", file=sys.stderr, flush=True)
+        elif who == "plant" and ("drive" in line or "no SYNC" in line or "ready" in line):
+            print(f"  {line}", file=sys.stderr, flush=True)
+
+    if not args.quiet:
+        print(f"rehearse: {args.controller} {args.mode} for {duration:g} s, plant and controller over "
+              f"udp_loopback; writing {out}/", file=sys.stderr)
+    try:
+        res = rehearse(cfg, mode=args.mode, controller=args.controller, duration=duration, out=out, human=spec,
+                       faults=args.faults, quiet=args.quiet, progress=progress)
+    except RehearsalError as exc:
+        print(f"rtexo: rehearsal failed: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    result = res["result"]
+    if not args.no_figures:
+        from rtexo.figures import write_figures
+        write_figures([result], cfg, out)
+    loop = {k: v for k, v in res["loop"].items() if k != "windows"}
+    summary = report.write_reports([result], cfg, out, extra={"human": spec, "mode": f"rehearse/{args.mode}",
+                                                             "loop": loop})
+    if not args.quiet:
+        _print_summary(summary)
+        lat, per = loop.get("latency_us", {}), loop.get("period_us", {})
+        print(f"loop: {loop.get('cycles')} cycles, period p99 {per.get('p99')} us max {per.get('max')} us, "
+              f"wake-up latency p99 {lat.get('p99')} us, overruns {loop.get('overruns')}, skipped "
+              f"{loop.get('skipped')}, stale {loop.get('stale_cycles')}; controller exit {res['controller_exit']}, "
+              f"plant exit {res['plant_exit']}", file=sys.stderr)
+    if res["controller_exit"] != 0 or res["plant_exit"] != 0:
+        return EXIT_FAILURE
+    return EXIT_BOUND if report.bounds_violated(report.metrics(result, cfg)) else EXIT_OK
 
 
 def cmd_check(args) -> int:

@@ -12,4 +12,8 @@ STATE_FIELDS = (
 )
 INT_FIELDS = frozenset({"k", "emg_status1", "emg_status2", "stale", "state"})
 
-TRUTH_FIELDS = ("t", "k", "q1", "q2", "dq1", "dq2", "tau_e1", "tau_e2", "tau1", "tau2")
+# the plant's ground truth at SYNC(k): true joint state, the wearer's true torque and the drive
+# torque applied over [k, k+1], and each drive's CiA 402 state (rtexo.cia402.DriveState)
+TRUTH_FIELDS = ("t", "k", "q1", "q2", "dq1", "dq2", "tau_e1", "tau_e2", "tau1", "tau2",
+                "drive1_state", "drive2_state")
+TRUTH_INT_FIELDS = frozenset({"k", "drive1_state", "drive2_state"})

@@ -34,7 +34,10 @@ from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from rtexo import __version__
-from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS
+from rtexo.fields import INT_FIELDS as _STATE_INT_FIELDS
+from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS, TRUTH_INT_FIELDS
+
+INT_FIELDS = _STATE_INT_FIELDS | TRUTH_INT_FIELDS
 from rtexo.simulate import RunResult
 
 META_RECORD = "rtexo.run"
@@ -233,7 +236,9 @@ def write_run(path: str | os.PathLike, result: RunResult, meta: dict, robot: str
     states, truths = result.state.tolist(), result.truth.tolist()
     t = STATE_FIELDS.index("t")
     dt = meta.get("dt") or (states[1][t] - states[0][t] if len(states) > 1 else 0.0)
-    events = sorted(((event[0] * dt, event) for event in result.events), key=lambda item: item[0])
+    k0 = (result.counters or {}).get("run_k0") or 0       # the controller cycle where t = 0
+    events = sorted(((max(0.0, (event[0] - k0) * dt), event) for event in result.events),
+                    key=lambda item: item[0])
     pending = 0
     with RunWriter(path, meta, robot, chunk_bytes=chunk_bytes) as writer:
         # interleaved by time, as a live recorder sees them, so every chunk covers one time span
@@ -470,9 +475,8 @@ def read_run(path: str | os.PathLike, robot: str | None = None, *,
     """
     scan, state, _, truth, events = _load(path, robot, allow_truncated)
     meta = scan.meta
-    if "controller" not in meta:
-        raise RecordingError(f"{path}: the {META_RECORD} metadata names no controller")
-    return RunResult(meta["controller"], state, truth, meta.get("wearer", {}),
+    # a plant's truth recording names no controller
+    return RunResult(meta.get("controller", ""), state, truth, meta.get("wearer", {}),
                      float(meta.get("wall_seconds", 0.0)), meta.get("counters", {}), events)
 
 
@@ -492,3 +496,92 @@ def count_sequence_gaps(path: str | os.PathLike, robot: str | None = None, *,
     seq = _load(path, robot, allow_truncated)[2]
     seq = np.unique(seq[seq >= 0])
     return 0 if len(seq) == 0 else int(seq[-1] - seq[0] + 1 - len(seq))
+
+
+# ----------------------------------------------------------------------------------------------
+# the in-loop sample log: what a 1 kHz loop can afford
+
+
+class SampleLog:
+    """Fixed-size binary records (little-endian doubles, one per field) appended in the loop at
+    about a microsecond a sample, through a 64 KiB buffer; events go to a JSON-lines side file,
+    flushed at once. ``to_mcap`` turns both into a recording after the loop. A killed process
+    leaves both files readable up to the last whole record (read_sample_log)."""
+
+    MAGIC = b"RTEXO-SAMPLES-1\n"
+
+    def __init__(self, path: str | os.PathLike, fields: Sequence[str]):
+        self.path = Path(path)
+        self.fields = tuple(fields)
+        self._pack = struct.Struct("<%dd" % len(self.fields)).pack
+        self._f = open(self.path, "wb", buffering=1 << 16)
+        self._f.write(self.MAGIC + json.dumps({"fields": self.fields}).encode() + b"\n")
+        self._events = open(str(self.path) + ".events", "w", encoding="utf-8")
+        self.count = 0
+
+    def add(self, sample: Sequence) -> None:
+        self._f.write(self._pack(*sample))
+        self.count += 1
+
+    def add_event(self, event: tuple[int, str, str]) -> None:
+        self._events.write(json.dumps(list(event)) + "\n")
+        self._events.flush()
+
+    def close(self) -> None:
+        for f in (self._f, self._events):
+            try:
+                f.close()
+            except OSError:
+                pass
+
+
+def read_sample_log(path: str | os.PathLike) -> tuple[tuple[str, ...], np.ndarray, list]:
+    """-> (fields, samples (n, fields), events); a cut-off last record is dropped."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read the sample log ({exc.strerror})") from None
+    if not data.startswith(SampleLog.MAGIC):
+        raise RecordingError(f"{path}: not an rtexo sample log")
+    end = data.index(b"\n", len(SampleLog.MAGIC))
+    fields = tuple(json.loads(data[len(SampleLog.MAGIC):end])["fields"])
+    body = data[end + 1:]
+    size = 8 * len(fields)
+    n = len(body) // size
+    samples = np.frombuffer(body[: n * size], dtype="<f8").reshape(n, len(fields)).copy()
+    events = []
+    ev_path = Path(str(path) + ".events")
+    if ev_path.exists():
+        for line in ev_path.read_text(encoding="utf-8").splitlines():
+            try:
+                k, kind, text = json.loads(line)
+                events.append((int(k), str(kind), str(text)))
+            except (ValueError, TypeError):
+                continue              # a line cut off by a kill
+    return fields, samples, events
+
+
+def log_to_mcap(log_path: str | os.PathLike, target: str | os.PathLike, meta: dict, robot: str,
+                kind: str = "state", remove: bool = True) -> int:
+    """Convert a SampleLog of state samples (kind "state") or plant truth ("truth") into an MCAP
+    recording; -> the number of samples. The log files are removed once the MCAP is closed."""
+    fields, samples, events = read_sample_log(log_path)
+    want = STATE_FIELDS if kind == "state" else TRUTH_FIELDS
+    if fields != tuple(want):
+        raise RecordingError(f"{log_path}: fields {fields} are not the {kind} fields {want}")
+    empty = np.zeros((0, len(TRUTH_FIELDS if kind == "state" else STATE_FIELDS)))
+    if kind == "state":
+        result = RunResult(meta.get("controller", ""), samples, empty, meta.get("wearer", {}), 0.0,
+                           meta.get("counters", {}), events)
+    else:
+        result = RunResult(meta.get("controller", ""), empty.reshape(0, len(STATE_FIELDS)), samples,
+                           meta.get("wearer", {}), 0.0, meta.get("counters", {}), events)
+    write_run(target, result, meta, robot)
+    if remove:
+        for p in (Path(log_path), Path(str(log_path) + ".events")):
+            try:
+                p.unlink()
+            except OSError:
+                pass
+    return samples.shape[0]

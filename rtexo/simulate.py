@@ -85,5 +85,5 @@ def simulate(cfg: Config, controller: str = "jsic", human: str = "synthetic",
                      wearer.describe(), wall,
                      {"frames_in": ctrl.frames_in, "frames_bad": ctrl.frames_bad,
                       "frames_unknown": ctrl.frames_unknown, "stale_cycles": ctrl.stale_inputs,
-                      "final_state": ctrl.state.name, "fault": ctrl.fault_reason},
+                      "final_state": ctrl.state.name, "fault": ctrl.fault_reason, "run_k0": ctrl.run_k0},
                      list(ctrl.events))

@@ -33,12 +33,15 @@ class Transport:
 
     def poll(self) -> list[tuple[int, bytes]]:
         """Every frame already received, without blocking."""
-        if self._fast_recv is not None:
+        if self._fast_recv is not None and self._held is None:
             return self._fast_recv()
         out = []
-        if self._held is not None:
-            out.append((self._held.arbitration_id, bytes(self._held.data)))
-            self._held = None
+        if self._held is not None:        # taken by wait() on a bus without a file descriptor
+            msg, self._held = self._held, None
+            if not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id):
+                out.append((msg.arbitration_id, bytes(msg.data)))
+        if self._fast_recv is not None:
+            return out + self._fast_recv()
         while True:
             msg = self.bus.recv(0.0)
             if msg is None:

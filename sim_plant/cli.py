@@ -9,6 +9,9 @@ from rtexo.config import DEFAULT_CONFIG, ConfigError, load_config
 
 EPILOG = """\
 examples:
+  sim-plant run                                    drives, arm and EMG node on udp_loopback (config)
+  sim-plant run --bus socketcan:vcan0 --faults drop=0.01,seed=3
+  sim-plant run --human replay:../shared/data/biceps_bursts_1khz.csv --truth truth.mcap
   sim-plant emg --duration 36 --out emg.csv        the synthetic wearer's raw EMG (replayable)
   sim-plant emg --human replay:../shared/data/biceps_bursts_1khz.csv --duration 5 --out x.csv
 
@@ -22,6 +25,24 @@ def build_parser() -> argparse.ArgumentParser:
                                                  "and the wearer's EMG.", epilog=EPILOG)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    p = sub.add_parser("run", help="the plant as a CAN node set: two CiA 402 drives, the arm, the EMG amplifier",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Answer the controller's SYNC as drives 1-2 and EMG node 3 (CANopen "
+                                   "predefined connection set, layouts in config/rtexo.dbc). Runs until "
+                                   "SIGTERM/SIGINT (exit 0). When SYNC stops, the plant keeps running on "
+                                   "its own clock and the drives react to the lost master (EMCY, quick stop).")
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), metavar="FILE")
+    p.add_argument("--bus", default=None, metavar="IF:CH",
+                   help="python-can interface and channel (default: the config's bus, udp_loopback)")
+    p.add_argument("--human", default=None, metavar="MODEL", help="synthetic or replay:CSV (default: config)")
+    p.add_argument("--faults", default=None, metavar="SPEC",
+                   help="inject faults on what the plant sends, e.g. drop=0.01,dup=0.01,seed=1 "
+                        "(see rtexo/buses/faulty.py)")
+    p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
+                   help="lockstep: wait longer before running on the own clock (default: realtime)")
+    p.add_argument("--truth", default=None, metavar="FILE.mcap", help="record the plant's ground truth")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_run)
     p = sub.add_parser("emg", help="write the wearer model's raw EMG to CSV (time_s, <muscle>_mV, ...)",
                        description="Write the raw EMG the EMG node would send, one row per cycle, in the "
                                    "CSV format that replay reads; with a synthetic wearer also the "
@@ -36,9 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from rtexo.buses import BusSpecError
+    from rtexo.buses.faulty import FaultSpecError
     from sim_plant.wearers.replay import ReplayError
     try:
         return args.func(args)
+    except (BusSpecError, FaultSpecError) as exc:
+        print(f"sim-plant: error: {exc}", file=sys.stderr)
+        return 2
     except ConfigError as exc:
         print(f"sim-plant: config error: {exc}", file=sys.stderr)
         return 2
@@ -73,3 +99,69 @@ def cmd_emg(args) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def cmd_run(args) -> int:
+    import signal
+    import time
+
+    from rtexo.buses import open_bus, parse_bus
+    from rtexo.buses.faulty import FaultSpec
+    import dataclasses
+
+    from rtexo.fields import TRUTH_FIELDS
+    from rtexo.recording import SampleLog, log_to_mcap
+    from rtexo.runtime import configure_realtime
+    from rtexo.simulate import controller_mvc
+    from rtexo.transport import Transport
+    from sim_plant import wearers
+    from sim_plant.node import PlantNode
+    from sim_plant.service import PlantService
+
+    cfg = load_config(args.config)
+    spec = args.human or cfg.wearer.model
+    wearer = wearers.make(spec, cfg)
+    interface, channel = parse_bus(args.bus) if args.bus else (cfg.bus.interface, cfg.bus.channel)
+    if args.faults:
+        FaultSpec.parse(args.faults)          # refuse a bad spec before opening anything
+        bus = open_bus("faulty", f"{interface}:{channel}", faults=args.faults)
+    else:
+        bus = open_bus(interface, channel)
+    t0 = time.monotonic()
+
+    def log(msg: str) -> None:
+        if not args.quiet:
+            print(f"sim-plant [{time.monotonic() - t0:8.3f} s] {msg}", file=sys.stderr, flush=True)
+
+    stop = {"now": False}
+
+    def on_signal(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    mvc = controller_mvc(cfg, wearer)
+    plant = PlantNode(cfg, wearer, mvc)
+    writer = None
+    if args.truth:
+        writer = SampleLog(args.truth + ".samples", TRUTH_FIELDS)
+    transport = Transport(bus)
+    service = PlantService(cfg, plant, transport, args.mode, truth_sink=writer.add if writer else None,
+                           log=log, stop=lambda: stop["now"])
+    # the plant stands in for hardware: give it the realtime treatment too, one priority below
+    configure_realtime(cfg.replace(timing=dataclasses.replace(
+        cfg.timing, sched_fifo_priority=max(0, cfg.timing.sched_fifo_priority - 1), mlockall=False)), log)
+    log(f"ready on {interface}:{channel} ({spec}; drives {', '.join(str(n) for n in (1, 2))}, EMG node 3)"
+        + (f", faults {args.faults}" if args.faults else ""))
+    try:
+        service.run()
+    finally:
+        transport.close()
+        if writer is not None:
+            writer.close()
+            meta = {"process": "sim-plant", "config": str(Path(cfg.source).resolve()), "human": spec,
+                    "wearer": wearer.describe(), "mode": args.mode, "dt": cfg.cycle.dt}
+            n = log_to_mcap(args.truth + ".samples", args.truth, meta, cfg.robot.name, kind="truth")
+            log(f"recorded {n} truth samples to {args.truth}")
+    log(f"stopped after {service.syncs} SYNCs, {service.frames_in} frames in, {transport.frames_out} out")
+    return 0

@@ -131,18 +131,21 @@ class PlantNode:
         return self._frames(counter), self.truth()
 
     def run_without_sync(self, cycles: int):
-        """The master is silent (wall clock, no SYNC): the arm and the drives' protections go on."""
-        frames = []
+        """The master is silent (wall clock, no SYNC): the arm and the drives' protections go on.
+        -> (frames to send, truth tuples). The virtual cycles advance the SYNC counter too, so a
+        SYNC that resumes later is not counted twice."""
+        frames, truths = [], []
+        if self.k is None:
+            return frames, truths
         for _ in range(cycles):
-            if self.k is None:
-                self._tick(0)
-                continue
             self._step()
             self._tick(self.k + 1)
+            self.counter = (self.counter + 1) & 0xFF
             frames.extend(self._emcy_frames())
             if self.k % self.hb_cycles == 0:
                 frames.extend(self._heartbeats())
-        return frames
+            truths.append(self.truth())
+        return frames, truths
 
     # -- frames out -------------------------------------------------------------------------
     def _heartbeats(self):
@@ -159,27 +162,34 @@ class PlantNode:
         return out
 
     def _frames(self, counter: int):
+        """The answer to one SYNC, in a fixed order: drive status (on change and periodically),
+        EMCY, heartbeats (every SYNC while pre-operational, else periodically), then the state
+        TPDOs and last the EMG TPDO: a lockstep master knows the answer is complete when it sees
+        the EMG frame (operational) or the EMG node's heartbeat (pre-operational)."""
         frames = []
+        pdos = []
         arm = self.arm
         if self.operational:
-            frames.append((protocol.STATE_IDS[0], protocol.encode_state(arm.q1, arm.dq1, counter)))
-            frames.append((protocol.STATE_IDS[1], protocol.encode_state(arm.q2, arm.dq2, counter)))
-            frames.append((protocol.EMG_ID, protocol.encode_emg(self.emg_sample[0], self.emg_sample[1],
-                                                                self.emg_status, counter)))
             for i, d in enumerate(self.drives):
                 sw = d.statusword
                 if sw != self.last_status[i] or self.k % self.status_every == 0:
                     self.last_status[i] = sw
                     frames.append((protocol.STATUS_IDS[i], protocol.encode_status(sw, d.applied, counter)))
+            pdos.append((protocol.STATE_IDS[0], protocol.encode_state(arm.q1, arm.dq1, counter)))
+            pdos.append((protocol.STATE_IDS[1], protocol.encode_state(arm.q2, arm.dq2, counter)))
+            pdos.append((protocol.EMG_ID, protocol.encode_emg(self.emg_sample[0], self.emg_sample[1],
+                                                              self.emg_status, counter)))
         frames.extend(self._emcy_frames())
-        if self.k % self.hb_cycles == 0:
+        if not self.operational or self.k % self.hb_cycles == 0:
             frames.extend(self._heartbeats())
+        if self.operational:
+            frames.extend(pdos)
         return frames
 
     def truth(self):
         arm, d = self.arm, self.drives
         return (self.k * self.dt, self.k, arm.q1, arm.q2, arm.dq1, arm.dq2, self.tau_e[0], self.tau_e[1],
-                d[0].applied, d[1].applied)
+                d[0].applied, d[1].applied, int(d[0].state), int(d[1].state))
 
     @property
     def drive_states(self) -> tuple[DriveState, DriveState]:

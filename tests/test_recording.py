@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS
+from rtexo.fields import INT_FIELDS as STATE_INT_FIELDS
+from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS
+from rtexo.recording import INT_FIELDS
 from rtexo.recording import (RecordingError, RunWriter, TruncatedRecordingError, count_sequence_gaps,
                              event_topic, read_meta, read_run, state_topic, truth_topic, write_run)
 from rtexo.simulate import RunResult, simulate
@@ -99,7 +101,7 @@ def test_messages_are_one_per_cycle_with_ints_as_ints_and_time_from_t(run, recor
     log_time, publish_time, sample = messages[123]
     assert sample["seq"] == 123 and sample["k"] == run.column("k")[123]
     assert log_time == publish_time == round(run.column("t")[123] * 1e9) == 123_000_000
-    for name in INT_FIELDS:
+    for name in STATE_INT_FIELDS:
         assert type(sample[name]) is int, name
     assert type(sample["q1"]) is float and sample["q1"] == run.column("q1")[123]
 

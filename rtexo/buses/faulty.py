@@ -18,9 +18,11 @@ Spec: comma-separated ``key=value`` items, e.g. ``drop=0.01,dup=0.005,seed=3``:
 from __future__ import annotations
 
 import heapq
+import math
 import random
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, replace
 
 
 from can import BusABC, Message
@@ -57,12 +59,12 @@ class FaultSpec:
                     kw[key] = _prob(value)
                 elif key == "burst":
                     start, _, ms = value.partition("+")
-                    kw["burst_start_s"], kw["burst_ms"] = float(start), float(ms)
+                    kw["burst_start_s"], kw["burst_ms"] = _nonneg(start), _nonneg(ms)
                 elif key == "delay":
                     p, _, ms = value.partition(":")
-                    kw["delay_p"], kw["delay_ms"] = _prob(p), float(ms)
+                    kw["delay_p"], kw["delay_ms"] = _prob(p), _nonneg(ms)
                 elif key == "babble":
-                    kw["babble_hz"] = float(value)
+                    kw["babble_hz"] = _nonneg(value)
                 elif key == "seed":
                     kw["seed"] = int(value)
                 elif key == "dir":
@@ -77,6 +79,13 @@ class FaultSpec:
                     raise
                 raise FaultSpecError(f"--faults: {item!r}: expected a valid value ({exc})") from None
         return cls(**kw)
+
+
+def _nonneg(text: str) -> float:
+    x = float(text)
+    if not 0.0 <= x < math.inf:           # a negative or infinite babble rate would babble 64 frames per call
+        raise ValueError("a finite number >= 0")
+    return x
 
 
 def _prob(text: str) -> float:
@@ -171,43 +180,76 @@ class FaultInjector:
 
 class FaultyBus(BusABC):
     """python-can bus (interface name ``faulty``): channel is the wrapped bus as
-    ``INTERFACE:CHANNEL``; ``faults`` is the spec string."""
+    ``INTERFACE:CHANNEL``; ``faults`` is the spec string.
+
+    Each direction has its own injector (``tx_injector``, ``rx_injector``; ``injector`` is the tx one,
+    or the rx one with ``dir=rx``), so that with ``dir=both`` a held (delayed or reordered) frame
+    never crosses over: a sent frame is never delivered locally and a received one never re-sent."""
 
     def __init__(self, channel: str, faults: str = "", **kwargs):
         from rtexo.buses import open_bus, parse_bus
-        super().__init__(channel, **kwargs)
+        spec = FaultSpec.parse(faults)            # a bad spec or channel opens nothing
         interface, inner_channel = parse_bus(channel)
+        self.tx = spec.direction in ("tx", "both")
+        self.rx = spec.direction in ("rx", "both")
+        self.tx_injector = FaultInjector(spec) if self.tx else None
+        rx_spec = replace(spec, seed=spec.seed + 0x9E3779B9) if self.tx else spec
+        self.rx_injector = FaultInjector(rx_spec) if self.rx else None
+        self.injector = self.tx_injector or self.rx_injector
+        self._pending: deque[tuple[int, bytes]] = deque()   # rx frames for the python-can recv() path
         self.inner = open_bus(interface, inner_channel)
-        self.injector = FaultInjector(FaultSpec.parse(faults))
-        self.tx = self.injector.spec.direction in ("tx", "both")
-        self.rx = self.injector.spec.direction in ("rx", "both")
+        try:
+            super().__init__(channel, **kwargs)
+        except BaseException:
+            self.inner.shutdown()
+            raise
         self.channel_info = f"faulty({faults}) over {channel}"
 
     # hot-path interface shared with UdpLoopbackBus
     def send_frame(self, can_id: int, data: bytes) -> None:
-        frames = self.injector.process(can_id, data) if self.tx else [(can_id, data)]
+        frames = self.tx_injector.process(can_id, data) if self.tx else [(can_id, data)]
         for cid, d in frames:
             _send(self.inner, cid, d)
 
-    def recv_frames(self) -> list[tuple[int, bytes]]:
+    def _release_tx(self) -> None:
         if self.tx:
-            for cid, d in self.injector.release():
+            for cid, d in self.tx_injector.release():
                 _send(self.inner, cid, d)
+
+    def recv_frames(self) -> list[tuple[int, bytes]]:
+        self._release_tx()
+        out = list(self._pending)
+        self._pending.clear()
         frames = _recv_all(self.inner)
         if not self.rx:
-            return frames
-        out = []
+            return out + frames
         for cid, d in frames:
-            out.extend(self.injector.process(cid, d))
-        out.extend(self.injector.release())
+            out.extend(self.rx_injector.process(cid, d))
+        out.extend(self.rx_injector.release())
         return out
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         self.send_frame(msg.arbitration_id, bytes(msg.data))
 
     def _recv_internal(self, timeout: float | None):
-        msg = self.inner.recv(timeout)
-        return msg, False
+        # python-can's recv(): the same faults as recv_frames (this path used to bypass dir=rx)
+        self._release_tx()
+        if not self._pending:
+            msg = self.inner.recv(timeout)
+            if msg is None:
+                if self.rx:
+                    self._pending.extend(self.rx_injector.release())
+                if not self._pending:
+                    return None, False
+            elif not self.rx or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                return msg, False
+            else:
+                self._pending.extend(self.rx_injector.process(msg.arbitration_id, bytes(msg.data)))
+                self._pending.extend(self.rx_injector.release())
+                if not self._pending:
+                    return None, False
+        cid, d = self._pending.popleft()
+        return Message(arbitration_id=cid, data=d, is_extended_id=False, check=False), False
 
     def fileno(self) -> int:
         return self.inner.fileno()
@@ -232,7 +274,7 @@ def _recv_all(bus) -> list[tuple[int, bytes]]:
         msg = bus.recv(0.0)
         if msg is None:
             return out
-        if not msg.is_error_frame and not msg.is_remote_frame:
+        if not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id):
             out.append((msg.arbitration_id, bytes(msg.data)))
 
 

@@ -69,16 +69,20 @@ class UdpLoopbackBus(BusABC):
         if not 1 <= int(port) <= 65535:
             raise can.CanInitializationError(f"udp_loopback port {port}: expected 1..65535")
         try:
-            group = socket.inet_aton(channel)
+            group = socket.inet_pton(socket.AF_INET, channel)   # strict dotted quad (inet_aton takes '239.1')
         except OSError:
             raise can.CanInitializationError(f"udp_loopback channel {channel!r}: expected an IPv4 multicast "
                                              "group such as 239.74.163.2") from None
         if not 224 <= group[0] <= 239:
             raise can.CanInitializationError(f"udp_loopback channel {channel!r}: not a multicast group "
                                              "(224.0.0.0/4)")
-        super().__init__(channel, **kwargs)
-        self.channel_info = f"udp_loopback {channel}:{port}"
         self._transport = _LoopbackTransport(channel, int(port), 0)
+        try:
+            super().__init__(channel, **kwargs)
+        except BaseException:
+            self._transport.shutdown()
+            raise
+        self.channel_info = f"udp_loopback {channel}:{port}"
         self._sock = self._transport._socket
         self._tag = int.from_bytes(os.urandom(8), "little")
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
@@ -130,7 +134,7 @@ class UdpLoopbackBus(BusABC):
             if len(data) < size:
                 continue
             t, _, can_id, flags, _ = unpack(data)
-            if t != tag and not flags & 0b1110:
+            if t != tag and not flags & 0b1111:      # data frames with an 11-bit id only, as Transport.poll
                 out.append((can_id, data[size:]))
 
     def fileno(self) -> int:

@@ -1,0 +1,102 @@
+"""``rtexo run``: the controller as a service on a CAN bus (the CAN master).
+
+Opens the bus, builds the controller node, hands both to the loop owner (rtexo/runtime.py),
+logs state changes and per-second loop statistics (at most one line a second), optionally
+records its own MCAP. SIGTERM/SIGINT stop it gracefully (hold, brakes, exit 0); a fault makes
+it command zero torque and quick stop, then exit 1.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+from rtexo.buses import open_bus, parse_bus
+from rtexo.config import Config, ConfigError
+from rtexo.node import ControllerNode, State
+from rtexo.runtime import ControllerLoop
+from rtexo.transport import Transport
+
+
+def controller_mvc_from_config(cfg: Config) -> tuple[float, ...]:
+    for i, m in enumerate(cfg.emg.muscles):
+        if m.mvc is None:
+            raise ConfigError(cfg.source, f"emg.muscles[{i}].mvc",
+                              "a positive MVC amplitude in mV (the controller normalises the EMG by it)")
+    return tuple(m.mvc for m in cfg.emg.muscles)
+
+
+def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, duration: float | None,
+                   record: str | None, stats_path: str | None, quiet: bool = False) -> int:
+    mvc = controller_mvc_from_config(cfg)
+    interface, channel = parse_bus(bus) if bus else (cfg.bus.interface, cfg.bus.channel)
+    t0 = time.monotonic()
+
+    def log(msg: str) -> None:
+        if not quiet:
+            print(f"rtexo [{time.monotonic() - t0:8.3f} s] {msg}", file=sys.stderr, flush=True)
+
+    node = ControllerNode(cfg, controller, mvc, duration=duration)
+    transport = Transport(open_bus(interface, channel))
+    writer = None
+    meta = {"process": "rtexo run", "controller": controller, "mode": mode,
+            "config": str(Path(cfg.source).resolve()), "dt": cfg.cycle.dt, "bus": f"{interface}:{channel}"}
+    if record:
+        # the loop appends fixed-size binary records (about 1 us a sample); the MCAP is made after
+        from rtexo.fields import STATE_FIELDS
+        from rtexo.recording import SampleLog
+        writer = SampleLog(record + ".samples", STATE_FIELDS)
+    stop = {"now": False}
+
+    def on_signal(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    windows = []
+
+    def on_window(w: dict) -> None:
+        windows.append(w)
+        p, lat, comp = w["period_us"], w["latency_us"], w["compute_us"]
+        log(f"{node.state.name:<9} t={_run_time(node, cfg):7.2f} s  period p99 {p['p99']} us max {p['max']} us  "
+            f"latency p99 {lat['p99']} us  compute p99 {comp['p99']} us  overruns {w['overruns']}  "
+            f"skipped {w['skipped']}  stale {w['stale']}  frames in {w['frames_in']} out {w['frames_out']}")
+
+    def on_event(k: int, kind: str, text: str) -> None:
+        log(f"{kind}: {text}")
+        if writer is not None:
+            writer.add_event((k, kind, text))
+
+    loop = ControllerLoop(cfg, node, transport, mode, sink=writer.add if writer else None,
+                          on_window=on_window, on_event=on_event, stop=lambda: stop["now"], log=log)
+    log(f"{controller} on {interface}:{channel}, {mode}, "
+        + (f"{duration:g} s" if duration is not None else "until stopped"))
+    try:
+        loop.run()
+    finally:
+        transport.close()
+        if writer is not None:
+            writer.close()
+            from rtexo.recording import log_to_mcap
+            meta["counters"] = {"run_k0": node.run_k0, "final_state": node.state.name, "fault": node.fault_reason}
+            n = log_to_mcap(record + ".samples", record, meta, cfg.robot.name, kind="state")
+            log(f"recorded {n} samples to {record}")
+    summary = loop.stats.run_summary()
+    summary.update({"mode": mode, "controller": controller, "final_state": node.state.name,
+                    "fault": node.fault_reason, "frames_in": node.frames_in, "frames_bad": node.frames_bad,
+                    "frames_unknown": node.frames_unknown, "stale_inputs": node.stale_inputs,
+                    "send_errors": transport.send_errors, "realtime": loop.rt, "run_k0": node.run_k0,
+                    "windows": windows})
+    if stats_path:
+        Path(stats_path).write_text(json.dumps(summary, indent=1))
+    lat = summary["latency_us"]
+    log(f"{node.state.name}: {summary['cycles']} cycles, latency p99 {lat['p99']} us max {lat['max']} us, "
+        f"overruns {summary['overruns']}, skipped {summary['skipped']}, stale {summary['stale_cycles']}"
+        + (f"; fault: {node.fault_reason}" if node.fault_reason else ""))
+    return 0 if node.state == State.STOPPED else 1
+
+
+def _run_time(node: ControllerNode, cfg: Config) -> float:
+    return 0.0 if node.run_k0 is None else (node.k - node.run_k0) * cfg.cycle.dt

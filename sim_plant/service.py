@@ -1,0 +1,89 @@
+"""The plant service: the PlantNode on a CAN bus, clocked by the controller's SYNC.
+
+It answers every SYNC at once. When the SYNC stops (the controller died or stopped) the plant
+does not stop with it: after the silence limit the arm and the drives' protections run on the
+wall clock (the drives see no command: EMCY, quick stop, fault), so a dead controller is a
+realistic fault, not a frozen world. Runs until SIGTERM/SIGINT.
+"""
+from __future__ import annotations
+
+import time
+
+from rtexo import protocol
+from rtexo.cia402 import DriveState
+from rtexo.config import Config
+from rtexo.transport import Transport
+from sim_plant.node import PlantNode
+
+
+class PlantService:
+    def __init__(self, cfg: Config, plant: PlantNode, transport: Transport, mode: str = "realtime",
+                 truth_sink=None, log=print, stop=None):
+        self.cfg, self.plant, self.tx, self.mode = cfg, plant, transport, mode
+        self.truth_sink = truth_sink
+        self.log = log
+        self.stop = stop
+        self.dt = cfg.cycle.dt
+        # silence after which the plant runs on its own clock
+        self.silence_s = cfg.drives.command_timeout_s if mode == "realtime" else cfg.timing.lockstep_timeout_s
+        self.syncs = 0
+        self.frames_in = 0
+        self.bad_syncs = 0
+        self._drive_states = plant.drive_states
+
+    def _report_drives(self) -> None:
+        now = self.plant.drive_states
+        for i, (old, new) in enumerate(zip(self._drive_states, now)):
+            if old != new:
+                self.log(f"drive {i + 1}: {DriveState(old).name} -> {DriveState(new).name}"
+                         f" at cycle {self.plant.k}")
+        self._drive_states = now
+
+    def _send(self, frames) -> None:
+        for can_id, data in frames:
+            self.tx.send(can_id, data)
+
+    def run(self) -> int:
+        plant, tx, sink = self.plant, self.tx, self.truth_sink
+        self._send(plant.boot())
+        clock = time.monotonic
+        last_sync = None
+        free_from = None          # wall time the free-running clock counts from
+        while self.stop is None or not self.stop():
+            tx.wait(0.002)
+            for can_id, data in tx.poll():
+                self.frames_in += 1
+                if can_id == protocol.SYNC_ID:
+                    counter = protocol.decode_sync(data)
+                    if counter is None:
+                        self.bad_syncs += 1
+                        continue
+                    frames, truth = plant.on_sync(counter)
+                    self._send(frames)
+                    self.syncs += 1
+                    last_sync = clock()
+                    free_from = None
+                    if truth is not None and sink is not None:
+                        sink(truth)
+                    if plant.drive_states != self._drive_states:
+                        self._report_drives()
+                else:
+                    plant.on_frame(can_id, data)
+            if last_sync is None:
+                continue
+            now = clock()
+            if now - last_sync > self.silence_s:
+                if free_from is None:
+                    free_from = last_sync + self.dt
+                    self.log(f"no SYNC for {1000 * (now - last_sync):.0f} ms: the plant runs on its own clock")
+                n = int((now - free_from) / self.dt)
+                if n > 0:
+                    frames, truths = plant.run_without_sync(n)
+                    free_from += n * self.dt
+                    self._send(frames)
+                    if sink is not None:
+                        for truth in truths:
+                            sink(truth)
+                    if plant.drive_states != self._drive_states:
+                        self._report_drives()
+        return 0
