@@ -1,9 +1,17 @@
-"""Benchmark: wall time of the 36 s JS-IC simulation beside a naive reference run in the same
+"""Benchmark: wall time of the 36 s JS-IC simulation beside naive references run in the same
 invocation (PAPER-NOTES section 10: controller and RK4 plant in plain numpy, 1 ms step).
 
-The naive reference is deliberately the straightforward way: numpy arrays for every 2-vector and
-2x2 matrix, np.linalg.solve for the forward dynamics, the same law (21)-(22) with the same GSFs
-and gains, a smooth tau_e profile and the impedance filter integrated by Euler. Prints JSON.
+The naive references are the straightforward way: numpy arrays for every 2-vector and 2x2
+matrix, np.linalg.solve for the forward dynamics, the same law (21)-(22) with the same GSFs and
+gains, RK4 at 1 ms, the impedance filter by Euler.
+- ``naive`` does the same job as rtexo's simulation: it also estimates tau_e from raw EMG in the
+  loop, causally (scipy.signal.sosfilt with carried state, one sample per call, for the high-pass
+  and the low-pass of each of the two channels, then activation and Hill model in numpy), and
+  applies the same estimate to the arm. This is the figure the speed-up is quoted against.
+- ``naive_core`` is PAPER-NOTES section 10 literally: law and plant only, tau_e from a smooth
+  profile, no EMG.
+rtexo's run does more than either: CAN frame encode/decode for every signal, the controller and
+drive state machines, the fault monitor, the plant's true torque. Prints JSON.
 """
 from __future__ import annotations
 
@@ -18,7 +26,7 @@ import numpy as np
 from rtexo.config import load_config
 
 
-def naive_reference(cfg, duration: float) -> dict:
+def naive_reference(cfg, duration: float, with_emg: bool = True) -> dict:
     th = np.array(cfg.robot.theta)
     g_ = cfg.controllers.jsic
     KP, KD = np.array(g_.K_P), np.array(g_.K_D)
@@ -50,12 +58,45 @@ def naive_reference(cfg, duration: float) -> dict:
     def tau_e_profile(t):
         return np.array([0.0, 0.4 + 8.0 * max(0.0, min(1.0, (t - 8.0) / 28.0))])
 
+    steps = int(round(duration / dt))
+    if with_emg:
+        from scipy import signal
+
+        from sim_plant.wearers.synthetic import SyntheticWearer
+        wearer = SyntheticWearer(cfg)
+        raw = np.concatenate([wearer.block(b) for b in range((steps + 999) // 1000)], axis=1)
+        e_cfg = cfg.emg
+        hp = signal.butter(e_cfg.highpass_order, e_cfg.highpass_hz, "highpass", fs=e_cfg.sample_rate, output="sos")
+        lp = signal.butter(e_cfg.lowpass_order, e_cfg.lowpass_hz, "lowpass", fs=e_cfg.sample_rate, output="sos")
+        zi_hp = [np.zeros((hp.shape[0], 2)) for _ in e_cfg.muscles]
+        zi_lp = [np.zeros((lp.shape[0], 2)) for _ in e_cfg.muscles]
+        mus = e_cfg.muscles
+        kA = np.array([m.k_A for m in mus])
+        fA = np.array([m.h[0] + m.h[1] * m.l + m.h[2] * m.l ** 2 for m in mus])
+        fP = np.exp(10 * np.array([m.l for m in mus]) - 15)
+        f0 = np.array([m.f_M0 for m in mus])
+        cosp = np.cos(np.radians([m.pennation_deg for m in mus]))
+        r = np.array([m.r for m in mus])
+        mvc = np.array([m.mvc for m in mus])
+        M_e, L_e = e_cfg.M_e[1], e_cfg.L_e_ratio * e_cfg.M_e[1]
+
+        def tau_e_emg(k):
+            env = np.empty(len(mus))
+            for j in range(len(mus)):
+                y, zi_hp[j] = signal.sosfilt(hp, raw[j, k:k + 1], zi=zi_hp[j])
+                a, zi_lp[j] = signal.sosfilt(lp, np.abs(y), zi=zi_lp[j])
+                env[j] = a[0]
+            e = np.clip(env / mvc, 0, 1)
+            act = (np.exp(kA * e) - 1) / (np.exp(kA) - 1)
+            u_e = np.sum((fA * f0 * act + fP * f0) * cosp * r)
+            tau = u_e if abs(u_e) <= L_e else np.sign(u_e) * L_e + (M_e - L_e) * np.tanh((u_e - np.sign(u_e) * L_e) / (M_e - L_e))
+            return np.array([0.0, tau])
+
     def f(q, dq, tau):
         return np.linalg.solve(Hm(q), tau - Cm(q, dq) @ dq - F @ dq - gv(q))
 
     q, dq = np.array(cfg.plant.initial_q), np.array(cfg.plant.initial_dq)
     qe, dqe = np.zeros(2), np.zeros(2)
-    steps = int(round(duration / dt))
     umax = np.zeros(2)
     ximax_last = np.zeros(2)
     for k in range(steps):
@@ -63,7 +104,7 @@ def naive_reference(cfg, duration: float) -> dict:
         qd = np.array([np.pi / 2 + np.sin(w * t), np.cos(w * t)])
         dqd = np.array([w * np.cos(w * t), -w * np.sin(w * t)])
         ddqd = np.array([-w * w * np.sin(w * t), -w * w * np.cos(w * t)])
-        te = tau_e_profile(t)
+        te = tau_e_emg(k) if with_emg else tau_e_profile(t)
         ddqe = (te - DE * dqe - KE * qe) / HE
         xi = q - qd - qe
         dxi = dq - dqd - dqe
@@ -106,17 +147,22 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             write_run(Path(tmp) / "run.mcap", result, {"controller": "jsic"})
         totals.append(time.perf_counter() - t0)
-    naive, naive_out = [], None
+    naive, naive_out, core = [], None, []
     for _ in range(args.naive_repeat):
         t0 = time.perf_counter()
-        naive_out = naive_reference(cfg, args.duration)
+        naive_out = naive_reference(cfg, args.duration, with_emg=True)
         naive.append(time.perf_counter() - t0)
-    s, n = statistics.median(ours), statistics.median(naive)
+        t0 = time.perf_counter()
+        naive_reference(cfg, args.duration, with_emg=False)
+        core.append(time.perf_counter() - t0)
+    s, n, c = statistics.median(ours), statistics.median(naive), statistics.median(core)
     out = {
         "simulate.seconds": round(s, 3),
         "simulate.seconds_with_recording": round(statistics.median(totals), 3),
         "simulate.naive_seconds": round(n, 3),
         "simulate.speedup_vs_naive": round(n / s, 2),
+        "simulate.naive_core_seconds": round(c, 3),
+        "simulate.speedup_vs_naive_core": round(c / s, 2),
         "simulate.simulated_seconds": args.duration,
         "simulate.runs": ours,
         "naive.max_abs_u": naive_out["max_abs_u"],

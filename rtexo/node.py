@@ -103,6 +103,7 @@ class ControllerNode:
         self._emcy_ids = {protocol.EMCY_BASE + n: n for n in NODES}
         self._nmt_sent = False
         self._frozen = None
+        self._max_step = tuple(2.0 * v * dt for v in self.vel_lim)
         # EMG amplitudes and status as two-element views whatever the number of muscles
         self._emg_e = self.emg.e if self.n_emg == 2 else _Pad(self.emg.e, 0.0)
         self._emg_st = self.emg.status if self.n_emg == 2 else _Pad(self.emg.status, 0)
@@ -117,7 +118,15 @@ class ControllerNode:
             if decoded is None:
                 self.frames_bad += 1
                 return
-            self.position[slot], self.velocity[slot], self.state_counter[slot] = decoded
+            p, v, c = decoded
+            lf = self.last_fresh[slot]
+            if lf is not None:
+                # plausibility: no joint moves faster than twice its velocity limit between frames
+                reach = self._max_step[slot] * (self.k + 2 - lf) + 1e-3
+                if abs(p - self.position[slot]) > reach:
+                    self.frames_bad += 1
+                    return
+            self.position[slot], self.velocity[slot], self.state_counter[slot] = p, v, c
             return
         if can_id == protocol.EMG_ID:
             decoded = protocol.decode_emg(data)

@@ -311,6 +311,9 @@ def write_reports(results: list[RunResult], cfg: Config, out_dir, extra: dict | 
         if "jstc" in per:
             doc["table2"]["jstc_error_growth_time_s"] = per["jstc"].get("error_growth_time_s")
     if extra:
+        extra = dict(extra)
+        if "loop" in extra:
+            doc["loop"] = extra.pop("loop")
         doc["extra"] = extra
     doc = json.loads(json.dumps(_clean(doc), allow_nan=False, default=str))   # exactly what the file holds
     (out / "report.json").write_text(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n", encoding="utf-8")
@@ -450,8 +453,34 @@ def _markdown(doc: dict, per: dict, cfg: Config) -> str:
     for n, g in doc["gains"].items():
         L.append(f"- {_label(n)}: " + "; ".join(f"{k} = {_num(v)}" for k, v in g.items()))
     L += ["", doc["gains_note"], ""]
+    if doc.get("loop"):
+        L += _loop_markdown(doc["loop"])
     if doc.get("extra"):
         L += ["## Run", ""]
         L += [f"- {k}: {v}" for k, v in doc["extra"].items()]
         L.append("")
     return "\n".join(L)
+
+
+def _loop_markdown(loop: dict) -> list[str]:
+    """The realtime loop's statistics (rtexo.runtime.LoopStats.run_summary)."""
+    L = ["## Loop timing", ""]
+    rt = loop.get("realtime") or {}
+    L.append(f"{loop.get('mode', '')} loop, {loop.get('cycles')} cycles; SCHED_FIFO "
+             f"{'yes' if rt.get('sched_fifo') else 'no'}, mlockall {'yes' if rt.get('mlockall') else 'no'}, "
+             f"CPU affinity {rt.get('affinity') or 'not set'}.")
+    L += ["", "| quantity | min | mean | p99 | max |", "| --- | --- | --- | --- | --- |"]
+    for key, name in (("period_us", "period (us)"), ("latency_us", "wake-up latency (us)"),
+                      ("compute_us", "compute per cycle (us)")):
+        d = loop.get(key) or {}
+        L.append(f"| {name} | " + " | ".join(_num(d.get(q)) for q in ("min", "mean", "p99", "max")) + " |")
+    L += ["", "| counter | value |", "| --- | --- |"]
+    for key, name in (("overruns", "overruns (late by more than a period)"), ("skipped", "skipped cycles"),
+                      ("late_500us", "wake-ups later than 500 us"), ("stale_cycles", "cycles with stale feedback"),
+                      ("frames_in", "frames in"), ("frames_bad", "malformed frames dropped"),
+                      ("frames_unknown", "frames with unknown ids"), ("send_errors", "send errors"),
+                      ("final_state", "final state"), ("fault", "fault")):
+        if key in loop:
+            L.append(f"| {name} | {loop[key] if loop[key] is not None else '–'} |")
+    L.append("")
+    return L

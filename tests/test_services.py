@@ -1,0 +1,209 @@
+"""The services over real processes and real CAN frames (udp_loopback): the rehearsal, the
+determinism of lockstep, the reactions to killed and stopped processes, and bad frames."""
+from __future__ import annotations
+
+import json
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtexo.cia402 import DriveState
+from rtexo.config import load_config
+from rtexo.node import State
+from rtexo.recording import read_run
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+
+
+def _channel() -> str:
+    return f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"
+
+
+def _spawn(*args) -> subprocess.Popen:
+    return subprocess.Popen([PY, *args], cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _plant(channel: str, *extra) -> subprocess.Popen:
+    p = _spawn("-m", "sim_plant", "run", "--bus", channel, *extra)
+    deadline = time.monotonic() + 30
+    for line in iter(p.stderr.readline, ""):
+        if "ready on" in line:
+            return p
+        if time.monotonic() > deadline:
+            break
+    p.kill()
+    raise AssertionError("sim-plant did not get ready")
+
+
+def _controller(channel: str, *extra) -> subprocess.Popen:
+    return _spawn("-m", "rtexo", "run", "--bus", channel, *extra)
+
+
+def _stop(p: subprocess.Popen, sig=signal.SIGTERM, timeout=10) -> int:
+    if p.poll() is None:
+        p.send_signal(sig)
+    try:
+        return p.wait(timeout=timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+def _rehearse(out: Path, *args) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-m", "rtexo", "rehearse", "--out", str(out), "--quiet", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+
+
+def _export(mcap: Path, csv: Path) -> bytes:
+    res = subprocess.run([PY, "-m", "tools.telemetry", "export", str(mcap), "--csv", str(csv)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return csv.read_bytes()
+
+
+def test_lockstep_rehearsal_is_bit_identical_to_simulate(tmp_path):
+    """SPEC 3: a lockstep rehearsal over CAN between two processes and the in-process simulation
+    of the same config give the same samples, bit for bit."""
+    res = _rehearse(tmp_path / "rehearse", "--mode", "lockstep", "--duration", "5", "--no-figures")
+    assert res.returncode == 0, res.stderr
+    sim = subprocess.run([PY, "-m", "rtexo", "simulate", "--duration", "5", "--out", str(tmp_path / "sim"),
+                          "--quiet", "--no-figures"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert sim.returncode == 0, sim.stderr
+    a = _export(tmp_path / "rehearse" / "run.mcap", tmp_path / "a.csv")
+    b = _export(tmp_path / "sim" / "run.mcap", tmp_path / "b.csv")
+    assert a.count(b"\n") == 5000 + 200 + 1 + 1          # RUNNING, the 0.2 s hold, STOPPED, header
+    assert a == b
+
+
+def test_realtime_rehearsal_runs_at_1khz_with_fresh_feedback(tmp_path):
+    res = _rehearse(tmp_path, "--mode", "realtime", "--duration", "30")
+    assert res.returncode == 0, res.stderr + res.stdout
+    report = json.loads((tmp_path / "report.json").read_text())
+    loop = report["loop"]
+    cfg = load_config()
+    # lenient: the machine is shared and the host steals milliseconds now and then
+    assert abs(loop["period_us"]["mean"] - 1000.0) < 10.0                    # mean period within 1 %
+    assert loop["cycles"] >= 0.98 * 30_200
+    r = read_run(tmp_path / "run.mcap")
+    running = r.column("state") == int(State.RUNNING)
+    fresh = (r.column("stale")[running] == 0).mean()
+    assert fresh >= 0.99, f"only {100 * fresh:.2f} % of cycles had fresh feedback"
+    T = cfg.robot.torque_limits
+    assert np.all(np.abs(r.column("u1")) < T[0]) and np.all(np.abs(r.column("u2")) < T[1])
+    assert np.max(np.abs(r.column("qe2"))) <= 0.85
+    for key in ("p99", "max"):
+        assert loop["period_us"][key] is not None and loop["latency_us"][key] is not None
+    md = (tmp_path / "report.md").read_text()
+    assert "overruns" in md.lower() and "skipped" in md.lower()
+
+
+def test_killed_plant_faults_the_controller_which_exits_1(tmp_path):
+    ch = _channel()
+    plant = _plant(ch)
+    ctrl = _controller(ch, "--record", str(tmp_path / "c.mcap"))
+    try:
+        time.sleep(2.0)
+        assert ctrl.poll() is None
+        plant.kill()
+        t_kill = time.monotonic()
+        code = ctrl.wait(timeout=10)
+        took = time.monotonic() - t_kill
+    finally:
+        _stop(ctrl, signal.SIGKILL)
+        _stop(plant, signal.SIGKILL)
+    assert code == 1
+    assert took < 2.0 + 0.5          # 2 s, plus the recording's conversion to MCAP
+    r = read_run(tmp_path / "c.mcap")
+    state = r.column("state")
+    first_fault = int(np.argmax(state == int(State.FAULT)))
+    assert state[first_fault] == int(State.FAULT)
+    assert "stale" in (r.counters.get("fault") or "")
+    # zero torque from the first FAULT cycle on, and the last fresh sample within the stale limit
+    assert np.all(r.column("tau1")[first_fault:] == 0.0) and np.all(r.column("tau2")[first_fault:] == 0.0)
+    fresh = np.nonzero(r.column("stale")[:first_fault] == 0)[0]
+    gap = r.column("t")[first_fault] - r.column("t")[fresh[-1]]
+    assert gap <= load_config().safety.stale_limit_s + 0.003
+
+
+def test_killed_controller_makes_every_drive_quick_stop(tmp_path):
+    ch = _channel()
+    plant = _plant(ch, "--truth", str(tmp_path / "truth.mcap"))
+    ctrl = _controller(ch)
+    try:
+        time.sleep(2.0)
+        assert ctrl.poll() is None
+        ctrl.kill()
+        time.sleep(1.5)
+        assert _stop(plant) == 0                     # SIGTERM: graceful, the truth file closed
+    finally:
+        _stop(ctrl, signal.SIGKILL)
+        _stop(plant, signal.SIGKILL)
+    truth = read_run(tmp_path / "truth.mcap").truth
+    cfg = load_config()
+    k = truth[:, 1]
+    timeout_cycles = cfg.drives.command_timeout_s / cfg.cycle.dt
+    for col in (10, 11):                              # drive1_state, drive2_state
+        s = truth[:, col]
+        enabled = np.nonzero(s == DriveState.OPERATION_ENABLED)[0]
+        assert len(enabled), "the drive was never enabled"
+        last_on = enabled[-1]
+        reaction = np.nonzero(s[last_on:] == DriveState.FAULT_REACTION_ACTIVE)[0]
+        assert len(reaction), "no fault reaction after the controller died"
+        # the reaction starts when the command timeout runs out (counted from the last command)
+        assert k[last_on + reaction[0]] - k[last_on] <= timeout_cycles + 2
+        assert s[-1] == DriveState.FAULT                                    # ends latched, brake on
+        # bounded damping during the reaction: |tau| <= T
+        assert np.all(np.abs(truth[last_on:, 8]) <= cfg.robot.torque_limits[0])
+        assert np.all(np.abs(truth[last_on:, 9]) <= cfg.robot.torque_limits[1])
+
+
+def test_sigterm_stops_the_controller_gracefully(tmp_path):
+    ch = _channel()
+    plant = _plant(ch)
+    ctrl = _controller(ch, "--record", str(tmp_path / "c.mcap"))
+    try:
+        time.sleep(1.5)
+        code = _stop(ctrl)
+        plant_code = _stop(plant)
+    finally:
+        _stop(ctrl, signal.SIGKILL)
+        _stop(plant, signal.SIGKILL)
+    assert code == 0 and plant_code == 0
+    r = read_run(tmp_path / "c.mcap")
+    assert r.column("state")[-1] == int(State.STOPPED)
+    assert (r.column("state") == int(State.STOPPING)).sum() >= 150        # the hold before the brakes
+
+
+@pytest.mark.parametrize("faults", ["corrupt=0.05,dup=0.05,reorder=0.02,seed=3", "babble=300,seed=5"])
+def test_bad_frames_are_counted_and_never_crash_the_loop(tmp_path, faults):
+    """Malformed, duplicated, reordered and random frames on the controller's IDs: counted and
+    ignored (or, where they reach the fault monitor, a defined fault), never a crash, and the
+    torque stays within +-T_i throughout."""
+    res = _rehearse(tmp_path, "--mode", "realtime", "--duration", "4", "--faults", faults, "--no-figures")
+    assert res.returncode in (0, 1, 3), res.stderr
+    assert "Traceback" not in res.stderr
+    loop = json.loads((tmp_path / "raw" / "loop.json").read_text())
+    r = read_run(tmp_path / "run.mcap")
+    T = load_config().robot.torque_limits
+    assert np.all(np.abs(r.column("tau1")) <= T[0]) and np.all(np.abs(r.column("tau2")) <= T[1])
+    if res.returncode == 1:
+        assert loop["fault"], "a failed run names its fault"
+    if faults.startswith("corrupt"):
+        assert loop["frames_bad"] > 0
+
+
+def test_bad_bus_and_faults_are_usage_errors(tmp_path):
+    for args in (["-m", "rtexo", "run", "--bus", "nonsense"], ["-m", "rtexo", "run", "--bus", "udp_multicast:239.1.1.1"],
+                 ["-m", "sim_plant", "run", "--faults", "drop=2"], ["-m", "sim_plant", "run", "--bus", "udp_loopback:1.2.3.4"]):
+        res = subprocess.run([PY, *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2, (args, res.stderr)
+        assert "Traceback" not in res.stderr and res.stderr.strip()
+
