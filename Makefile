@@ -3,14 +3,15 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-OUT    ?= out/paper
+OUT    ?= out/rehearse
 
-.PHONY: all setup simulate compare test bench clean help
+.PHONY: all setup rehearse simulate compare test bench clean help
 
-all: simulate
+all: rehearse
 
 help:
-	@echo "make            set up .venv and run the paper simulation into $(OUT)/"
+	@echo "make            set up .venv and rehearse the paper run over CAN into $(OUT)/"
+	@echo "make simulate   the same run in one process into out/paper/"
 	@echo "make compare    JS-IC, JS-TC and TS-IC side by side into out/compare/"
 	@echo "make test       the whole test suite"
 	@echo "make bench      benchmarks (figures printed as JSON)"
@@ -23,8 +24,11 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+rehearse: setup
+	$(BIN)/rtexo rehearse --config config/paper.yaml --out $(OUT)
+
 simulate: setup
-	$(BIN)/rtexo simulate --config config/paper.yaml --out $(OUT)
+	$(BIN)/rtexo simulate --config config/paper.yaml --out out/paper
 
 compare: setup
 	$(BIN)/rtexo simulate --config config/paper.yaml --controller all --out out/compare
