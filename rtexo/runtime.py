@@ -56,6 +56,8 @@ class LoopStats:
         self.window = Window()
         self.overruns = self.skipped = self.stale = 0
         self.cycles = 0
+        self.sync_k = array("q")          # cycle and monotonic time of every SYNC sent (latency)
+        self.sync_t = array("d")
 
     def add(self, period: float | None, latency: float, compute: float) -> None:
         self.cycles += 1
@@ -207,6 +209,9 @@ class ControllerLoop:
                 late = now - deadline
             sync_id, sync = node.sync_frame(k)
             tx.send(sync_id, sync)
+            if len(stats.sync_t) < stats.capacity:
+                stats.sync_k.append(k)
+                stats.sync_t.append(now)
             period = None if last_sync is None else now - last_sync
             last_sync = now
             # collect until the window closes or the cycle's frames are complete

@@ -91,6 +91,9 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
                     "windows": windows})
     if stats_path:
         Path(stats_path).write_text(json.dumps(summary, indent=1))
+        import numpy as np
+        np.save(stats_path + ".sync.npy", np.c_[np.frombuffer(loop.stats.sync_k, dtype=np.int64).astype(float),
+                                                 np.frombuffer(loop.stats.sync_t, dtype=np.float64)])
     lat = summary["latency_us"]
     log(f"{node.state.name}: {summary['cycles']} cycles, latency p99 {lat['p99']} us max {lat['max']} us, "
         f"overruns {summary['overruns']}, skipped {summary['skipped']}, stale {summary['stale_cycles']}"

@@ -53,7 +53,7 @@ def simulate(cfg: Config, controller: str = "jsic", human: str = "synthetic",
     steps = int(round(duration / cfg.cycle.dt))
     states, truths = [], []
     ingest, cycle, sync_frame = ctrl.ingest, ctrl.cycle, ctrl.sync_frame
-    on_sync, on_frame = plant.on_sync, plant.on_frame
+    on_sync, on_frame, advance = plant.on_sync, plant.on_frame, plant.advance
     add_state, add_truth = states.append, truths.append
     every = max(1, steps // 20)
     for can_id, data in plant.boot():
@@ -65,6 +65,7 @@ def simulate(cfg: Config, controller: str = "jsic", human: str = "synthetic",
     while not ctrl.finished and k < limit:
         _, sync = sync_frame(k)
         frames, truth = on_sync(protocol.decode_sync(sync))
+        advance()
         for can_id, data in frames:
             ingest(can_id, data)
         commands, sample = cycle(k)

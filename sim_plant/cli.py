@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
                    help="lockstep: wait longer before running on the own clock (default: realtime)")
     p.add_argument("--truth", default=None, metavar="FILE.mcap", help="record the plant's ground truth")
+    p.add_argument("--latency", default=None, metavar="FILE.npy",
+                   help="write (cycle, receive time) of each cycle's first torque command (benchmarks)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("emg", help="write the wearer model's raw EMG to CSV (time_s, <muscle>_mV, ...)",
@@ -163,5 +165,9 @@ def cmd_run(args) -> int:
                     "wearer": wearer.describe(), "mode": args.mode, "dt": cfg.cycle.dt}
             n = log_to_mcap(args.truth + ".samples", args.truth, meta, cfg.robot.name, kind="truth")
             log(f"recorded {n} truth samples to {args.truth}")
+    if args.latency:
+        import numpy as np
+        np.save(args.latency, np.c_[np.frombuffer(service.cmd_k, dtype=np.int64).astype(float),
+                                    np.frombuffer(service.cmd_t, dtype=np.float64)])
     log(f"stopped after {service.syncs} SYNCs, {service.frames_in} frames in, {transport.frames_out} out")
     return 0

@@ -45,6 +45,7 @@ class PlantNode:
         self.emg_sample = (0.0, 0.0)
         self.k: int | None = None
         self.counter = 0
+        self._advanced = False
         self.operational = False
         self.hb_cycles = max(1, int(round(cfg.bus.heartbeat_period_s / dt)))
         self.status_every = cfg.bus.status_every_cycles
@@ -117,18 +118,32 @@ class PlantNode:
         self._block = b
 
     def on_sync(self, counter: int):
-        """SYNC with this counter: advance to it, sample -> (frames to send, truth tuple)."""
+        """SYNC with this counter: sample every node -> (frames to send, truth tuple). The
+        physics was already advanced to this instant by ``advance`` after the previous answer, so
+        the answer goes out at once; missed SYNCs are caught up here."""
         if self.k is None:
             self._tick(counter)
         else:
             gap = (counter - self.counter) & 0xFF
             if gap == 0:
                 return (), None            # a repeated SYNC: nothing new to sample
-            for _ in range(gap):
-                self._step()
+            for j in range(gap):
+                if j or not self._advanced:
+                    self._step()           # the cycles whose SYNC was missed
                 self._tick(self.k + 1)
         self.counter = counter
+        self._advanced = False
         return self._frames(counter), self.truth()
+
+    def advance(self) -> None:
+        """Integrate [k, k+1] after the answer to SYNC(k) went out (the drives latched at SYNC(k)
+        and the wearer's torque are known), and load the next EMG block when one is due."""
+        if self.k is None or self._advanced:
+            return
+        self._step()
+        self._advanced = True
+        if (self.k + 1) // BLOCK != self._block:
+            self._load_block((self.k + 1) // BLOCK)
 
     def run_without_sync(self, cycles: int):
         """The master is silent (wall clock, no SYNC): the arm and the drives' protections go on.
@@ -138,8 +153,9 @@ class PlantNode:
         if self.k is None:
             return frames, truths
         for _ in range(cycles):
-            self._step()
+            self.advance()
             self._tick(self.k + 1)
+            self._advanced = False
             self.counter = (self.counter + 1) & 0xFF
             frames.extend(self._emcy_frames())
             if self.k % self.hb_cycles == 0:

@@ -30,6 +30,12 @@ class PlantService:
         self.frames_in = 0
         self.bad_syncs = 0
         self._drive_states = plant.drive_states
+        # (plant cycle, monotonic time) of the first torque command answering each SYNC: with the
+        # controller's SYNC times this gives the sense -> actuate latency (bench/bench_latency.py)
+        from array import array
+        self.cmd_k = array("q")
+        self.cmd_t = array("d")
+        self._cmd_seen = -1
 
     def _report_drives(self) -> None:
         now = self.plant.drive_states
@@ -60,6 +66,7 @@ class PlantService:
                         continue
                     frames, truth = plant.on_sync(counter)
                     self._send(frames)
+                    plant.advance()
                     self.syncs += 1
                     last_sync = clock()
                     free_from = None
@@ -69,6 +76,12 @@ class PlantService:
                         self._report_drives()
                 else:
                     plant.on_frame(can_id, data)
+                    if can_id == protocol.CMD_IDS[0] and plant.k is not None and plant.k != self._cmd_seen \
+                            and len(data) == 5 and data[4] == plant.counter:
+                        self._cmd_seen = plant.k
+                        if len(self.cmd_t) < 10_000_000:
+                            self.cmd_k.append(plant.k)
+                            self.cmd_t.append(clock())
             if last_sync is None:
                 continue
             now = clock()

@@ -5,7 +5,10 @@ the socket is bound to the group address (not 0.0.0.0, so no datagram addressed 
 from elsewhere can inject a frame), joins the group on 127.0.0.1 only, sends through 127.0.0.1
 with TTL 0 (a packet never leaves the host), and has a receive buffer of at least 1 MiB (the
 default 256-frame buffer loses frames in bursts). Every bus also hears its own datagrams, so each
-frame carries a random per-bus sender tag and own frames are dropped.
+frame carries a random per-bus sender tag and own frames are dropped: in the kernel by a socket
+filter on Linux (so they never take room in the receive buffer: a bus that sends a burst while
+its peer answers would otherwise hold both, and overflow; the kernel counts them as UDP
+InErrors), and again on receipt.
 
 Wire format (not msgpack: 24 + n bytes instead of ~160): sender tag u64, timestamp f64,
 arbitration id u32, flags u8 (bit 0 extended, bit 1 remote, bit 2 error, bit 3 FD, bit 4 BRS),
@@ -13,9 +16,11 @@ dlc u8, 2 reserved bytes, data.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import socket
 import struct
+import sys
 import time
 
 import can
@@ -26,6 +31,29 @@ LOOPBACK = "127.0.0.1"
 DEFAULT_PORT = 43113
 RCVBUF_BYTES = 1 << 20
 _HEADER = struct.Struct("<QdIBB2x")
+_SO_ATTACH_FILTER = 26          # Linux, <asm-generic/socket.h>
+
+
+def _drop_own_datagrams(sock: socket.socket, tag: int) -> bool:
+    """Attach a classic BPF filter that drops datagrams carrying our sender tag before they are
+    queued. On a UDP socket the filter sees the packet from the UDP header, so the tag is the
+    two big-endian words at offsets 8 and 12. True if attached (Linux), False otherwise."""
+    if not sys.platform.startswith("linux"):
+        return False
+    packed = struct.pack("<Q", tag)
+    hi, lo = int.from_bytes(packed[:4], "big"), int.from_bytes(packed[4:], "big")
+    program = [(0x20, 0, 0, 8),            # ld  [8]
+               (0x15, 0, 3, hi),           # jeq #hi, next, accept
+               (0x20, 0, 0, 12),           # ld  [12]
+               (0x15, 0, 1, lo),           # jeq #lo, next, accept
+               (0x06, 0, 0, 0),            # ret #0: our own, drop
+               (0x06, 0, 0, 0xFFFFFFFF)]   # accept: ret #-1
+    code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *ins) for ins in program))
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, struct.pack("HP", len(program), ctypes.addressof(code)))
+    except OSError:
+        return False
+    return True
 
 
 class _LoopbackTransport(GeneralPurposeUdpMulticastBus):
@@ -85,6 +113,7 @@ class UdpLoopbackBus(BusABC):
         self.channel_info = f"udp_loopback {channel}:{port}"
         self._sock = self._transport._socket
         self._tag = int.from_bytes(os.urandom(8), "little")
+        self.kernel_filter = _drop_own_datagrams(self._sock, self._tag)
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self._dest = (channel, int(port))
 

@@ -109,6 +109,30 @@ class SyntheticWearer:
         a = min(1.0, max(0.0, a))
         return [min(1.0, s * a) for s in self.share]
 
+    def activations_block(self, t: np.ndarray) -> np.ndarray:
+        """activations() for an array of times: (muscles, len(t)), vectorised (one block costs
+        well under a millisecond, so the plant's answer to a SYNC never waits for it)."""
+        w = self.w
+        n = len(self.hill)
+        if self.M_e <= 0 or n == 0:
+            return np.zeros((n, len(t)))
+        t = np.mod(t, self.period())
+        wobble = w.baseline_wobble_nm * np.sin(2 * np.pi * w.wobble_hz * t)
+        rise = max(0.0, w.peak_nm - w.baseline_nm - w.baseline_wobble_nm)
+        up = rise * 0.5 * (1 - np.cos(np.pi * (t - w.ramp_start_s) / (w.ramp_end_s - w.ramp_start_s)))
+        down = rise * 0.5 * (1 + np.cos(np.pi * (t - w.ramp_end_s) / w.ramp_start_s))
+        ramp = np.where(t <= w.ramp_start_s, 0.0, np.where(t <= w.ramp_end_s, up, down))
+        y = np.maximum(0.0, w.baseline_nm + wobble + ramp)
+        L, M = self.L_e, self.M_e
+        yc = np.clip(y, -M * (1 - 1e-9), M * (1 - 1e-9))
+        tail = np.sign(yc) * (L + (M - L) * np.arctanh(np.clip((np.abs(yc) - L) / (M - L), 0.0, 1.0 - 1e-16)))
+        u_target = np.where(np.abs(y) <= L, y, tail)
+        a = (u_target - self.passive) / self.active_gain
+        if np.any(a > 1.0):
+            self.saturated = True
+        a = np.clip(a, 0.0, 1.0)
+        return np.array([np.minimum(1.0, s * a) for s in self.share])
+
     def activation_torque(self, k: int) -> tuple[float, float]:
         a = self.activations(k * self.dt)
         u = [0.0, 0.0]
@@ -129,7 +153,7 @@ class SyntheticWearer:
     def _make_block(self, b: int) -> None:
         n = BLOCK
         t = (b * n + np.arange(n)) / self.fs
-        acts = np.array([self.activations(float(ti)) for ti in t]).T if self.hill else np.zeros((0, n))
+        acts = self.activations_block(t)
         block = []
         for j in range(len(self.hill)):
             rng = self._rng[j]
