@@ -21,7 +21,7 @@ robot:
     f_Mi: [2.288, 0.175]
     B_gi: [40.29, 1.825]
   # choice: the fault monitor's joint envelope. The paper's arm has no end stops and JS-TC, which
-  # ignores the wearer, is driven several turns away: these limits let the comparison run to its
+  # ignores the wearer, is driven more than a turn away: these limits let the comparison run to its
   # end. A configuration for hardware must set the real range of motion here.
   position_limits: [[-20.0, 20.0], [-20.0, 20.0]]
   velocity_limits: [15.0, 15.0]
@@ -51,7 +51,7 @@ safety:
   heartbeat_timeout_s: 0.25      # a node's heartbeat missing this long -> FAULT (2.5x producer time)
   connect_timeout_s: 5.0         # CONNECTING: heartbeats and first frames from every node
   enable_timeout_s: 1.0          # ENABLING: the CiA 402 enable sequence
-  stop_ramp_s: 0.2               # STOPPING: the reference freezes and the law holds the arm this
+  stop_hold_s: 0.2               # STOPPING: the reference freezes and the law holds the arm this
                                  # long, then "disable operation": brakes take the load, torque 0
   fault_linger_s: 0.2            # FAULT: keep commanding zero torque this long before exiting
 
@@ -75,8 +75,8 @@ drives:
 plant:
   initial_q: [1.0, 0.5]
   initial_dq: [0.0, 0.0]
-  # RK4 sub-steps per 1 ms cycle (choice: 1; 2 or 4 sub-steps change q by about 1e-6 rad over the
-  # paper run, the size of one position quantum of the state frame)
+  # RK4 sub-steps per 1 ms cycle (choice: 1; 2 or 4 sub-steps change q by at most 8e-6 rad over
+  # the paper run, a few position quanta of the state frame, and |xi| not at all to 1e-5)
   substeps: 1
 
 impedance:
@@ -160,8 +160,9 @@ wearer:
 controllers:
   # Gains: Table 1 is missing from the paper's text. Choice (docs/science.md): K_D is the
   # starting point of PAPER-NOTES (20, 2); K_P is raised from (50, 30) to (400, 120) because the
-  # one-cycle command delay of CiA 402 cyclic-synchronous torque (about 38 Nm/s x 1 ms of gravity
-  # torque on joint 1) left |xi| near 8e-4 rad; now ~9e-5 rad over the last 5 s. Every positive
+  # one-cycle command delay of CiA 402 cyclic-synchronous torque (up to 38 Nm/s x 1 ms of gravity
+  # torque on joint 1 at most, 18 Nm/s along q_d) left |xi| near 5e-4 rad over the last 5 s; now
+  # ~9e-5 rad. Every positive
   # diagonal gain satisfies the analysis, and (24) does not depend on the gains.
   jsic:
     K_P: [400.0, 120.0]
@@ -170,9 +171,10 @@ controllers:
     L_P: [36.0, 1.8]
     M_D: [40.0, 2.0]             # (51)
   jstc:
-    # ref. [7] via (52)-(55). Gains: choice, same K_P/K_D as JS-IC, adaptation as below.
+    # ref. [7] via (52)-(55). Gains: choice, the same K_P/K_D as JS-IC for a like-for-like
+    # comparison; adaptation as below.
     K_P: [400.0, 120.0]
-    K_D: [40.0, 6.0]
+    K_D: [20.0, 2.0]
     M_P: [40.0, 4.0]
     L_P: [36.0, 3.6]
     M_D: [40.0, 4.0]

@@ -87,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="seconds of RUNNING, then stop (default: until stopped)")
     p.add_argument("--record", metavar="FILE.mcap", help="record samples and events to an MCAP file")
     p.add_argument("--stats", metavar="FILE.json", help="write the run's loop statistics as JSON at exit")
+    p.add_argument("--zenoh", metavar="FILE.json5", help="zenoh session config (default: config/zenoh-controller.json5)")
+    p.add_argument("--zenoh-listen", metavar="ENDPOINT", help="listen endpoint, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--no-telemetry", action="store_true", help="no zenoh session: no telemetry, no network e-stop")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
 
@@ -268,13 +271,15 @@ def _duration(value: float | None) -> None:
 
 def cmd_run(args) -> int:
     from rtexo.buses import BusSpecError
-    from rtexo.service import run_controller
+    from rtexo.service import TelemetryUnavailable, run_controller
+    from rtexo.telemetry import TelemetryConfigError
     cfg = load_config(args.config)
     _duration(args.duration)
     try:
         return run_controller(cfg, bus=args.bus, mode=args.mode, controller=args.controller,
-                              duration=args.duration, record=args.record, stats_path=args.stats, quiet=args.quiet)
-    except BusSpecError as exc:
+                              duration=args.duration, record=args.record, stats_path=args.stats, quiet=args.quiet,
+                              telemetry=not args.no_telemetry, zenoh_config=args.zenoh, zenoh_listen=args.zenoh_listen)
+    except (BusSpecError, TelemetryConfigError, TelemetryUnavailable) as exc:
         raise UsageError(str(exc)) from None
 
 

@@ -239,7 +239,7 @@ class Safety:
     heartbeat_timeout_s: float = _f(0.25, gt=0, le=10)
     connect_timeout_s: float = _f(5.0, gt=0, le=600)
     enable_timeout_s: float = _f(1.0, gt=0, le=60)
-    stop_ramp_s: float = _f(0.2, gt=0, le=10)
+    stop_hold_s: float = _f(0.2, gt=0, le=10)
     fault_linger_s: float = _f(0.2, ge=0, le=10)
 
 

@@ -36,7 +36,7 @@ def _limit_lines(ax, level: float, label: str | None, colour: str = "k") -> None
 
 
 def _mark_ends(ax, results: list[RunResult], label: bool = True) -> None:
-    """A dotted line where RUNNING ended (the graceful stop's torque ramp or a FAULT follows):
+    """A dotted line where RUNNING ended (the graceful stop's hold or a FAULT follows):
     one line for the runs that stopped at the same time, one per FAULT."""
     stops, faults = set(), []
     for i, r in enumerate(results):
@@ -49,7 +49,7 @@ def _mark_ends(ax, results: list[RunResult], label: bool = True) -> None:
         else:
             stops.add(t)
     for n, t in enumerate(sorted(stops)):
-        ax.axvline(t, color="0.4", ls=":", lw=1.2, label="end of RUNNING (stop ramp)" if label and not n else None)
+        ax.axvline(t, color="0.4", ls=":", lw=1.2, label="end of RUNNING (stop: hold, brakes)" if label and not n else None)
     for t, r, i in faults:
         ax.axvline(t, color=_colour(r.controller, i), ls=":", lw=1.5,
                    label=f"{_label(r.controller)} FAULT" if label else None)

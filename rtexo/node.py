@@ -8,7 +8,8 @@ whatever carried them.
 
 States (SPEC section 6): INIT -> CONNECTING (heartbeats and first frames from every node) ->
 ENABLING (CiA 402 enable sequence) -> RUNNING -> STOPPING (the reference freezes and the law holds the arm for
-``safety.stop_ramp_s``, then "disable operation": the brakes take the load, torque 0) -> STOPPED; any -> FAULT (latched: zero torque, quick stop, then the drives disable). The
+``safety.stop_hold_s``, then "disable operation": the brakes take the load, torque 0) ->
+STOPPED; any -> FAULT (latched: zero torque, quick stop, then the drives disable). The
 torque sent is clamped to +-T_i in every state.
 """
 from __future__ import annotations
@@ -70,7 +71,7 @@ class ControllerNode:
         self.hb_timeout_cycles = cyc(s.heartbeat_timeout_s)
         self.connect_cycles = cyc(s.connect_timeout_s)
         self.enable_cycles = cyc(s.enable_timeout_s)
-        self.ramp_cycles = cyc(s.stop_ramp_s)
+        self.hold_cycles = cyc(s.stop_hold_s)
         self.hb_period_cycles = max(1, int(round(cfg.bus.heartbeat_period_s / dt)))
         self.run_cycles = None if duration is None else int(round(duration / dt))
 
@@ -219,7 +220,7 @@ class ControllerNode:
         self._supervise(k)
         state = self.state
 
-        # EMG runs from the first frame on, so its filters are settled when RUNNING begins
+        # the EMG pipeline runs from the first EMG frame on (CONNECTING), not only in RUNNING
         emg = self.emg
         if emg_fresh:
             self.emg_last_fresh = k
@@ -286,7 +287,7 @@ class ControllerNode:
             tau1, tau2, cw = actuator(u1, T[0]), actuator(u2, T[1]), cia402.CW_ENABLE_OPERATION
         elif state == _STOPPING:
             tau1, tau2, cw = actuator(u1, T[0]), actuator(u2, T[1]), cia402.CW_ENABLE_OPERATION
-            if k - self.k_state >= self.ramp_cycles:
+            if k - self.k_state >= self.hold_cycles:
                 self._enter(State.STOPPED, "held, brakes engaged, drives disabled")
                 tau1 = tau2 = 0.0
                 cw = cia402.CW_SWITCH_ON          # disable operation: brake on, torque off

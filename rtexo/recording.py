@@ -3,8 +3,10 @@ Foxglove.
 
 One message per control cycle on ``rtexo/<robot>/state`` (the fields of STATE_FIELDS plus
 ``seq``) and on ``rtexo/<robot>/plant/truth`` (TRUTH_FIELDS plus ``seq``), stamped with the
-sample's ``t``; the controller's events (k, kind, text) on ``rtexo/<robot>/event``; the run's
-description in a metadata record ``rtexo.run`` holding ``{"json": json.dumps(meta)}``.
+sample's ``t``; the controller's events (k, kind, text) on ``rtexo/<robot>/event``; a live
+recording (rtexo-telemetry record) also holds the 1 Hz loop statistics on ``rtexo/<robot>/timing``
+(add_json_channel / add_json, read back with read_json_messages); the run's description in a
+metadata record ``rtexo.run`` holding ``{"json": json.dumps(meta)}``.
 
 Floats are written as the shortest text that parses back to the same double (non-finite ones as
 null), so reading a recording gives back the simulation's arrays bit for bit.
@@ -57,6 +59,10 @@ def event_topic(robot: str) -> str:
     return f"rtexo/{robot}/event"
 
 
+def timing_topic(robot: str) -> str:
+    return f"rtexo/{robot}/timing"
+
+
 class RecordingError(ValueError):
     """A recording that cannot be written or read; str() names the file and the problem."""
 
@@ -97,6 +103,28 @@ EVENT_SCHEMA = json.dumps({
                    "seq": {"type": "integer"}},
     "required": ["k", "kind", "text", "seq"],
 }, indent=1).encode()
+
+
+TIMING_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "rtexo.Timing",
+    "description": "The controller's loop statistics over the last window (about 1 s): period, "
+                   "latency and compute percentiles in microseconds, overruns, skipped and stale "
+                   "cycles, frame counts, the cost of publishing; t is the run time it was sent at.",
+    "type": "object",
+    "properties": {"t": {"type": "number"}, "seq": {"type": "integer"}},
+    "required": ["seq"],
+    "additionalProperties": True,
+}
+
+
+def _log_time(t) -> int:
+    """A sample time in s as MCAP's unsigned nanoseconds; a negative or non-finite one as 0."""
+    try:
+        stamp = int(round(t * 1e9))
+    except (TypeError, ValueError, OverflowError):
+        return 0
+    return stamp if 0 <= stamp < 1 << 64 else 0
 
 
 def _numpy_scalar(value):
@@ -171,8 +199,32 @@ class RunWriter:
         schema_id = self._writer.register_schema("rtexo.Event", "jsonschema", EVENT_SCHEMA)
         self._event_channel = self._writer.register_channel(event_topic(robot), "json", schema_id)
         self._events = 0
+        self._json_counts: dict[int, int] = {}
         self._encode = msgspec.json.Encoder(enc_hook=_numpy_scalar).encode
         self._closed = False
+
+    @property
+    def bytes_written(self) -> int:
+        """Bytes handed to the operating system so far: the header and every complete chunk."""
+        return self._file.tell()
+
+    def add_json_channel(self, topic: str, schema: dict) -> int:
+        """A further topic of JSON objects (e.g. the 1 Hz timing), with its JSON schema (its
+        ``title`` names it); -> the channel id for add_json."""
+        schema_id = self._writer.register_schema(schema.get("title", topic), "jsonschema",
+                                                 json.dumps(schema, indent=1).encode())
+        channel = self._writer.register_channel(topic, "json", schema_id)
+        self._json_counts[channel] = 0
+        return channel
+
+    def add_json(self, channel: int, message: dict, t: float) -> None:
+        """One JSON object on a channel of add_json_channel, stamped with sample time ``t``; its
+        ``seq`` is the count of messages on that channel so far."""
+        seq = self._json_counts[channel]
+        self._json_counts[channel] = seq + 1
+        stamp = _log_time(t)
+        self._writer.add_message(channel, stamp, self._encode({**message, "seq": seq}), stamp,
+                                 seq & 0xFFFFFFFF)
 
     def add_state(self, sample: Sequence, seq: int | None = None) -> None:
         """One cycle's sample in STATE_FIELDS order; seq defaults to the count of samples so far."""
@@ -185,7 +237,7 @@ class RunWriter:
     def add_event(self, event: tuple[int, str, str], t: float) -> None:
         """A controller event ``(k, kind, text)`` (rtexo.node), stamped with sample time ``t``."""
         k, kind, text = event
-        stamp = int(round(t * 1e9))
+        stamp = _log_time(t)
         message = self._encode({"k": int(k), "kind": str(kind), "text": str(text), "seq": self._events})
         self._writer.add_message(self._event_channel, stamp, message, stamp, self._events & 0xFFFFFFFF)
         self._events += 1
@@ -202,7 +254,7 @@ class RunWriter:
         message["seq"] = seq
         for name in channel.int_names:
             message[name] = int(message[name])
-        stamp = int(round(sample[0] * 1e9))
+        stamp = _log_time(sample[0])
         self._writer.add_message(channel.id, stamp, self._encode(message), stamp, seq & 0xFFFFFFFF)
 
     def close(self) -> None:
@@ -273,6 +325,7 @@ class _EventRow(msgspec.Struct):
 _EVENT_ROWS = msgspec.json.Decoder(list[_EventRow])
 _STATE_ROWS = msgspec.json.Decoder(list[_row_type("StateRow", STATE_FIELDS)])
 _TRUTH_ROWS = msgspec.json.Decoder(list[_row_type("TruthRow", TRUTH_FIELDS)])
+_JSON_OBJECTS = msgspec.json.Decoder(list[dict])
 _READ_ERRORS = (McapError, struct.error, zstandard.ZstdError, EOFError, ValueError, UnicodeDecodeError)
 
 
@@ -478,6 +531,16 @@ def read_run(path: str | os.PathLike, robot: str | None = None, *,
     # a plant's truth recording names no controller
     return RunResult(meta.get("controller", ""), state, truth, meta.get("wearer", {}),
                      float(meta.get("wall_seconds", 0.0)), meta.get("counters", {}), events)
+
+
+def read_json_messages(path: str | os.PathLike, topic: str, *, allow_truncated: bool = False) -> list[dict]:
+    """Every message of a JSON topic (e.g. timing_topic(robot)) in file order, as dicts."""
+    path = Path(path)
+    scan = _scan(path)
+    if not scan.complete and not allow_truncated:
+        raise TruncatedRecordingError(f"{path}: recording is truncated: it ends after byte "
+                                      f"{scan.good_bytes} of {scan.size} without a footer ({scan.problem})", 0)
+    return _decode(path, scan, topic, _JSON_OBJECTS)
 
 
 def read_meta(path: str | os.PathLike) -> dict:

@@ -43,15 +43,17 @@ def rehearse(cfg: Config, *, mode: str, controller: str, duration: float, out: P
     raw.mkdir(exist_ok=True)
     port = random.randint(20000, 59999)
     channel = f"udp_loopback:{cfg.bus.channel}:{port}"
+    # private zenoh endpoints too: a rehearsal never meets another one's peers
+    z_ctrl, z_plant = (f"tcp/127.0.0.1:{random.randint(20000, 59999)}" for _ in range(2))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     py = sys.executable
     plant_cmd = [py, "-m", "sim_plant", "run", "--config", cfg.source, "--bus", channel, "--mode", mode,
-                 "--human", human, "--truth", str(raw / "truth.mcap")]
+                 "--human", human, "--truth", str(raw / "truth.mcap"), "--zenoh-listen", z_plant]
     if faults:
         plant_cmd += ["--faults", faults]
     ctrl_cmd = [py, "-m", "rtexo", "run", "--config", cfg.source, "--bus", channel, "--mode", mode,
                 "--controller", controller, "--duration", repr(duration), "--record", str(raw / "controller.mcap"),
-                "--stats", str(raw / "loop.json")]
+                "--stats", str(raw / "loop.json"), "--zenoh-listen", z_ctrl]
 
     def echo(prefix, line):
         if progress is not None:

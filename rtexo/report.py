@@ -39,7 +39,9 @@ ERROR_GROWTH_DEFINITION = (
 _BINDS = {
     "clamp": "*",
     "law": {"jsic"},           # (24): |u_i| < T_i, and the analytic |u_i| <= M_P + M_D + B_D + M_e
-    "impedance": {"jsic"},     # Assumption 4 via (16)-(18)
+    # Assumption 4 (q_e within B_ep, B_ev, B_ea) is a premise of (24), not a torque bound: a real
+    # wearer's EMG can break it while |u_i| < T_i still holds, so it is reported, never exit 3
+    "impedance": set(),
     "emg": {"jsic"},           # (12), (47)
     "envelope": {"jsic"},      # robot.position_limits / velocity_limits (SPEC 6 fault conditions)
 }
@@ -69,7 +71,7 @@ def _absmax(a: np.ndarray) -> list[float | None]:
 
 def running(result: RunResult) -> np.ndarray:
     """Mask of the samples taken in RUNNING: the paper's evaluation covers these, not the
-    graceful stop's torque ramp (or the FAULT sample) that may follow them."""
+    graceful stop's hold (or the FAULT samples) that may follow them."""
     if result.state.ndim != 2 or not result.state.shape[0]:
         return np.zeros(0, dtype=bool)
     return result.column("state") == State.RUNNING

@@ -123,7 +123,7 @@ class ControllerLoop:
     """Runs a ControllerNode over a Transport until the node finishes (or fails)."""
 
     def __init__(self, cfg: Config, node: ControllerNode, transport: Transport, mode: str,
-                 sink=None, on_window=None, on_event=None, stop=None, log=print):
+                 sink=None, on_window=None, on_event=None, stop=None, log=print, estop=None):
         if mode not in ("realtime", "lockstep"):
             raise ValueError(f"mode {mode!r}: expected realtime or lockstep")
         self.cfg, self.node, self.tx, self.mode = cfg, node, transport, mode
@@ -131,6 +131,7 @@ class ControllerLoop:
         self.on_window = on_window            # on_window(summary dict) once per second
         self.on_event = on_event              # on_event(k, kind, text)
         self.stop = stop                      # stop() -> True requests the graceful stop
+        self.estop = estop                    # estop() -> reason text once an e-stop arrived
         self.log = log
         self.dt = cfg.cycle.dt
         self.stats = LoopStats(capacity=10_000_000)
@@ -183,7 +184,7 @@ class ControllerLoop:
         node, tx, stats, dt = self.node, self.tx, self.stats, self.dt
         collect = self.cfg.timing.collect_window_s
         spin = self.cfg.timing.spin_s if self.rt["sched_fifo"] else 0.0
-        sink, stop = self.sink, self.stop
+        sink, stop, estop = self.sink, self.stop, self.estop
         clock = time.monotonic
         per_window = int(round(1.0 / dt))
         t0 = clock() + 0.01
@@ -246,6 +247,10 @@ class ControllerLoop:
                 return k
             if stop is not None and stop():
                 node.request_stop()
+            if estop is not None:
+                why = estop()
+                if why is not None:
+                    node.fault(f"e-stop: {why}")
             if len(w.latency) >= per_window and self.on_window is not None:
                 self.on_window(stats.roll())
             k += 1
@@ -253,7 +258,7 @@ class ControllerLoop:
     def _run_lockstep(self) -> int:
         node, tx, stats = self.node, self.tx, self.stats
         timeout = self.cfg.timing.lockstep_timeout_s
-        sink, stop = self.sink, self.stop
+        sink, stop, estop = self.sink, self.stop, self.estop
         clock = time.monotonic
         per_window = int(round(1.0 / self.dt))
         emg_hb = protocol.HEARTBEAT_BASE + protocol.EMG_NODE
@@ -304,6 +309,10 @@ class ControllerLoop:
                 return k
             if stop is not None and stop():
                 node.request_stop()
+            if estop is not None:
+                why = estop()
+                if why is not None:
+                    node.fault(f"e-stop: {why}")
             if len(w.latency) >= per_window and self.on_window is not None:
                 self.on_window(stats.roll())
             k += 1

@@ -20,6 +20,10 @@ from rtexo.runtime import ControllerLoop
 from rtexo.transport import Transport
 
 
+class TelemetryUnavailable(RuntimeError):
+    pass
+
+
 def controller_mvc_from_config(cfg: Config) -> tuple[float, ...]:
     for i, m in enumerate(cfg.emg.muscles):
         if m.mvc is None:
@@ -29,7 +33,8 @@ def controller_mvc_from_config(cfg: Config) -> tuple[float, ...]:
 
 
 def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, duration: float | None,
-                   record: str | None, stats_path: str | None, quiet: bool = False) -> int:
+                   record: str | None, stats_path: str | None, quiet: bool = False,
+                   telemetry: bool = True, zenoh_config: str | None = None, zenoh_listen: str | None = None) -> int:
     mvc = controller_mvc_from_config(cfg)
     interface, channel = parse_bus(bus) if bus else (cfg.bus.interface, cfg.bus.channel)
     t0 = time.monotonic()
@@ -39,7 +44,17 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
             print(f"rtexo [{time.monotonic() - t0:8.3f} s] {msg}", file=sys.stderr, flush=True)
 
     node = ControllerNode(cfg, controller, mvc, duration=duration)
-    transport = Transport(open_bus(interface, channel))
+    transport = Transport(open_bus(interface, channel))   # bus first: its errors leave nothing open
+    tele = None
+    if telemetry:
+        from rtexo.telemetry import ControllerTelemetry, open_session
+        try:
+            session = open_session("controller", zenoh_config, listen=[zenoh_listen] if zenoh_listen else None)
+        except Exception as exc:
+            transport.close()
+            raise TelemetryUnavailable(f"zenoh session could not open ({exc}); use --zenoh-listen "
+                                       "tcp/127.0.0.1:PORT for another port, or --no-telemetry") from None
+        tele = ControllerTelemetry(session, cfg.robot.name)
     writer = None
     meta = {"process": "rtexo run", "controller": controller, "mode": mode,
             "config": str(Path(cfg.source).resolve()), "dt": cfg.cycle.dt, "bus": f"{interface}:{channel}"}
@@ -59,6 +74,9 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
 
     def on_window(w: dict) -> None:
         windows.append(w)
+        if tele is not None:
+            w = dict(w, state=node.state.name, t=_run_time(node, cfg), publish=tele.put_stats())
+            tele.timing(w)
         p, lat, comp = w["period_us"], w["latency_us"], w["compute_us"]
         log(f"{node.state.name:<9} t={_run_time(node, cfg):7.2f} s  period p99 {p['p99']} us max {p['max']} us  "
             f"latency p99 {lat['p99']} us  compute p99 {comp['p99']} us  overruns {w['overruns']}  "
@@ -66,17 +84,39 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
 
     def on_event(k: int, kind: str, text: str) -> None:
         log(f"{kind}: {text}")
+        if tele is not None:
+            tele.event(k, kind, text, _run_time(node, cfg))
         if writer is not None:
             writer.add_event((k, kind, text))
 
-    loop = ControllerLoop(cfg, node, transport, mode, sink=writer.add if writer else None,
-                          on_window=on_window, on_event=on_event, stop=lambda: stop["now"], log=log)
+    sinks = [f for f in (writer.add if writer else None, tele.state.add if tele else None) if f is not None]
+    if len(sinks) == 2:
+        first, second = sinks
+
+        def sink(sample):
+            first(sample)
+            second(sample)
+    else:
+        sink = sinks[0] if sinks else None
+    estop_seen = {}
+
+    def estop():
+        if tele is None or tele.estop_at is None:
+            return None
+        if not estop_seen:
+            estop_seen["reaction_s"] = time.monotonic() - tele.estop_at
+        return tele.estop_from or "from the network"
+
+    loop = ControllerLoop(cfg, node, transport, mode, sink=sink, on_window=on_window, on_event=on_event,
+                          stop=lambda: stop["now"], log=log, estop=estop if tele else None)
     log(f"{controller} on {interface}:{channel}, {mode}, "
         + (f"{duration:g} s" if duration is not None else "until stopped"))
     try:
         loop.run()
     finally:
         transport.close()
+        if tele is not None:
+            tele.close()
         if writer is not None:
             writer.close()
             from rtexo.recording import log_to_mcap
@@ -88,7 +128,14 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
                     "fault": node.fault_reason, "frames_in": node.frames_in, "frames_bad": node.frames_bad,
                     "frames_unknown": node.frames_unknown, "stale_inputs": node.stale_inputs,
                     "send_errors": transport.send_errors, "realtime": loop.rt, "run_k0": node.run_k0,
+                    "publish": tele.put_stats() if tele else None,
+                    "estop_reaction_ms": round(1e3 * estop_seen["reaction_s"], 3) if estop_seen else None,
                     "windows": windows})
+    if tele is not None:
+        try:
+            tele.session.close()
+        except Exception:
+            pass
     if stats_path:
         Path(stats_path).write_text(json.dumps(summary, indent=1))
         import numpy as np

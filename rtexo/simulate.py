@@ -61,7 +61,7 @@ def simulate(cfg: Config, controller: str = "jsic", human: str = "synthetic",
     t0 = time.perf_counter()
     k = 0
     limit = steps + int(round((cfg.safety.connect_timeout_s + cfg.safety.enable_timeout_s
-                               + cfg.safety.stop_ramp_s) / cfg.cycle.dt)) + 10
+                               + cfg.safety.stop_hold_s) / cfg.cycle.dt)) + 10
     while not ctrl.finished and k < limit:
         _, sync = sync_frame(k)
         frames, truth = on_sync(protocol.decode_sync(sync))

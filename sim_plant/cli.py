@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
                    help="lockstep: wait longer before running on the own clock (default: realtime)")
     p.add_argument("--truth", default=None, metavar="FILE.mcap", help="record the plant's ground truth")
+    p.add_argument("--zenoh", metavar="FILE.json5", help="zenoh session config (default: config/zenoh-plant.json5)")
+    p.add_argument("--zenoh-listen", metavar="ENDPOINT", help="listen endpoint, e.g. tcp/127.0.0.1:7448")
+    p.add_argument("--no-telemetry", action="store_true", help="do not publish the plant's truth over zenoh")
     p.add_argument("--latency", default=None, metavar="FILE.npy",
                    help="write (cycle, receive time) of each cycle's first torque command (benchmarks)")
     p.add_argument("--quiet", action="store_true")
@@ -147,9 +150,25 @@ def cmd_run(args) -> int:
     writer = None
     if args.truth:
         writer = SampleLog(args.truth + ".samples", TRUTH_FIELDS)
+    publisher = session = None
+    if not args.no_telemetry:
+        from rtexo.telemetry import KIND_TRUTH, BatchPublisher, keys, open_session
+        try:
+            session = open_session("plant", args.zenoh, listen=[args.zenoh_listen] if args.zenoh_listen else None)
+        except Exception as exc:
+            bus.shutdown()
+            raise ValueError(f"zenoh session could not open ({exc}); use --zenoh-listen tcp/127.0.0.1:PORT "
+                             "or --no-telemetry") from None
+        publisher = BatchPublisher(session, keys(cfg.robot.name)["truth"], KIND_TRUTH)
+    sinks = [f for f in (writer.add if writer else None, publisher.add if publisher else None) if f]
+    if len(sinks) == 2:
+        def sink(truth):
+            sinks[0](truth)
+            sinks[1](truth)
+    else:
+        sink = sinks[0] if sinks else None
     transport = Transport(bus)
-    service = PlantService(cfg, plant, transport, args.mode, truth_sink=writer.add if writer else None,
-                           log=log, stop=lambda: stop["now"])
+    service = PlantService(cfg, plant, transport, args.mode, truth_sink=sink, log=log, stop=lambda: stop["now"])
     # the plant stands in for hardware: give it the realtime treatment too, one priority below
     configure_realtime(cfg.replace(timing=dataclasses.replace(
         cfg.timing, sched_fifo_priority=max(0, cfg.timing.sched_fifo_priority - 1), mlockall=False)), log)
@@ -159,6 +178,9 @@ def cmd_run(args) -> int:
         service.run()
     finally:
         transport.close()
+        if publisher is not None:
+            publisher.flush()
+            session.close()
         if writer is not None:
             writer.close()
             meta = {"process": "sim-plant", "config": str(Path(cfg.source).resolve()), "human": spec,

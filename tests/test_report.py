@@ -165,11 +165,12 @@ def test_a_torque_beyond_the_clamp_is_a_violation_for_every_controller(cfg):
     assert any(v.startswith("clamp |tau2| <= T2") for v in m["violations"])
 
 
-def test_impedance_bound_exceeded_is_a_jsic_violation(cfg):
+def test_impedance_bound_exceeded_is_reported_not_a_violation(cfg):
+    """Assumption 4 is a premise of (24), not a torque bound: observed, never exit 3."""
     t = np.arange(10) * cfg.cycle.dt
     m = report.metrics(handmade("jsic", t, dqe2=np.full(10, 0.2)), cfg)
-    assert m["violations"] and all("B_ev" in v for v in m["violations"])
-    assert report.metrics(handmade("jstc", t, dqe2=np.full(10, 0.2)), cfg)["violations"] == []
+    assert m["violations"] == [] and not report.bounds_violated(m)
+    assert any("B_ev" in o for o in m["observations"])
 
 
 def test_real_runs_keep_their_claims(cfg, runs):

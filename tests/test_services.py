@@ -31,8 +31,12 @@ def _spawn(*args) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True)
 
 
+def _zenoh() -> str:
+    return f"tcp/127.0.0.1:{random.randint(20000, 59999)}"
+
+
 def _plant(channel: str, *extra) -> subprocess.Popen:
-    p = _spawn("-m", "sim_plant", "run", "--bus", channel, *extra)
+    p = _spawn("-m", "sim_plant", "run", "--bus", channel, "--zenoh-listen", _zenoh(), *extra)
     deadline = time.monotonic() + 30
     for line in iter(p.stderr.readline, ""):
         if "ready on" in line:
@@ -44,7 +48,7 @@ def _plant(channel: str, *extra) -> subprocess.Popen:
 
 
 def _controller(channel: str, *extra) -> subprocess.Popen:
-    return _spawn("-m", "rtexo", "run", "--bus", channel, *extra)
+    return _spawn("-m", "rtexo", "run", "--bus", channel, "--zenoh-listen", _zenoh(), *extra)
 
 
 def _stop(p: subprocess.Popen, sig=signal.SIGTERM, timeout=10) -> int:

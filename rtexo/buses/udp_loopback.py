@@ -2,7 +2,9 @@
 
 python-can's UDP multicast transport (``GeneralPurposeUdpMulticastBus``), pinned to loopback:
 the socket is bound to the group address (not 0.0.0.0, so no datagram addressed to this host
-from elsewhere can inject a frame), joins the group on 127.0.0.1 only, sends through 127.0.0.1
+from elsewhere can inject a frame; and on Linux with IP_MULTICAST_ALL off, so that a multicast
+datagram from elsewhere cannot either, even when another program joins the group on an outside
+interface), joins the group on 127.0.0.1 only, sends through 127.0.0.1
 with TTL 0 (a packet never leaves the host), and has a receive buffer of at least 1 MiB (the
 default 256-frame buffer loses frames in bursts). Every bus also hears its own datagrams, so each
 frame carries a random per-bus sender tag and own frames are dropped: in the kernel by a socket
@@ -32,6 +34,7 @@ DEFAULT_PORT = 43113
 RCVBUF_BYTES = 1 << 20
 _HEADER = struct.Struct("<QdIBB2x")
 _SO_ATTACH_FILTER = 26          # Linux, <asm-generic/socket.h>
+_IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)     # Linux, <linux/in.h>; Python >= 3.12 names it
 
 
 def _drop_own_datagrams(sock: socket.socket, tag: int) -> bool:
@@ -65,6 +68,11 @@ class _LoopbackTransport(GeneralPurposeUdpMulticastBus):
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(LOOPBACK))
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            if sys.platform.startswith("linux"):
+                # only the groups this socket joined, on the interface it joined them (lo): without it,
+                # once any other socket on the host joins the group on eth0, a datagram from another
+                # host to the group reaches this socket even though it is bound to the group address
+                sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)

@@ -1,0 +1,236 @@
+"""Zenoh telemetry (SPEC 7): key expressions, the wire format, sessions and the loop's publisher.
+
+Keys under ``rtexo/<robot>/``: ``state`` (every cycle's sample, batched), ``timing`` (1 Hz loop
+statistics, JSON), ``event`` (state changes, faults, warnings, JSON), ``plant/truth`` (the
+plant's ground truth, batched) and ``cmd/estop`` (the only command the controller accepts).
+
+Batches are binary: a header ``<BBHQ`` (format version 1, kind 0 state / 1 truth, sample count,
+sequence number of the first sample) and then each sample's fields (rtexo.fields order) as
+little-endian doubles. Sequence numbers count samples, so a recorder counts what it lost from
+the gaps. Publishing uses congestion control DROP, never BLOCK: the loop never waits on a slow
+or frozen subscriber.
+"""
+from __future__ import annotations
+
+import json
+import re
+import struct
+import time
+from array import array
+from pathlib import Path
+
+from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_CONFIGS = {"controller": CONFIG_DIR / "zenoh-controller.json5",
+                   "plant": CONFIG_DIR / "zenoh-plant.json5",
+                   "tools": CONFIG_DIR / "zenoh-tools.json5"}
+VERSION = 1
+KIND_STATE, KIND_TRUTH = 0, 1
+_HEADER = struct.Struct("<BBHQ")
+FIELDS = {KIND_STATE: STATE_FIELDS, KIND_TRUTH: TRUTH_FIELDS}
+
+
+class TelemetryConfigError(ValueError):
+    """A zenoh configuration rtexo refuses (the message says why)."""
+
+
+def keys(robot: str) -> dict[str, str]:
+    base = f"rtexo/{robot}"
+    return {"state": f"{base}/state", "timing": f"{base}/timing", "event": f"{base}/event",
+            "truth": f"{base}/plant/truth", "estop": f"{base}/cmd/estop"}
+
+
+# ----------------------------------------------------------------------------------------------
+# sessions
+
+
+def session_config(role: str, path: str | None = None, listen: list[str] | None = None,
+                   connect: list[str] | None = None):
+    """Load a zenoh config (default: config/zenoh-<role>.json5), apply endpoint overrides, and
+    refuse it if it would scout (multicast or gossip): discovery is always explicit here."""
+    import zenoh
+    source = Path(path) if path else DEFAULT_CONFIGS[role]
+    try:
+        conf = zenoh.Config.from_file(str(source))
+    except Exception as exc:   # zenoh raises its own ZError for unreadable or invalid files
+        raise TelemetryConfigError(f"{source}: not a usable zenoh config ({_zenoh_message(exc)})") from None
+    for key, endpoints in (("listen", listen), ("connect", connect)):
+        if endpoints is None:
+            continue
+        for endpoint in endpoints:
+            check_endpoint(endpoint, listening=key == "listen")
+        try:
+            conf.insert_json5(f"{key}/endpoints", json.dumps(list(endpoints)))
+        except Exception as exc:
+            raise TelemetryConfigError(f"{key} endpoints {list(endpoints)}: {_zenoh_message(exc)}") from None
+    check_config(conf, str(source))
+    return conf
+
+
+_ENDPOINT = re.compile(r"(?P<proto>tcp|tls|ws)/(?P<host>\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]?#]+):(?P<port>\d{1,5})"
+                       r"([?#]\S*)?")
+
+
+def check_endpoint(endpoint: str, listening: bool = False) -> None:
+    """An endpoint given on a command line: ``tcp/<host>:<port>`` (or tls/, ws/; port 0, any free
+    port, only to listen on), which zenoh would otherwise accept and then retry forever when it
+    has no port, or refuse with a trace."""
+    match = _ENDPOINT.fullmatch(endpoint) if isinstance(endpoint, str) else None
+    if match is None:
+        if isinstance(endpoint, str) and endpoint.split("/", 1)[0] in ("udp", "quic"):
+            raise TelemetryConfigError(f"endpoint {endpoint!r}: UDP endpoints are refused, use tcp/")
+        raise TelemetryConfigError(f"endpoint {endpoint!r}: expected tcp/<host>:<port>, "
+                                   "e.g. tcp/127.0.0.1:7447")
+    if not (0 if listening else 1) <= int(match["port"]) < 65536:
+        raise TelemetryConfigError(f"endpoint {endpoint!r}: port {match['port']} is not in 1..65535")
+
+
+def _zenoh_message(exc: Exception) -> str:
+    """zenoh's error text without the Rust source locations it appends."""
+    return re.sub(r" at /\S+:\d+\.?", "", str(exc)).strip()
+
+
+def _get(conf, key: str):
+    try:
+        return json.loads(conf.get_json(key))
+    except Exception:
+        return None
+
+
+def check_config(conf, source: str = "zenoh config") -> None:
+    if _get(conf, "scouting/multicast/enabled") is not False:
+        raise TelemetryConfigError(f"{source}: scouting.multicast.enabled must be false "
+                                   "(rtexo never discovers peers by multicast)")
+    if _get(conf, "scouting/gossip/enabled") is not False:
+        raise TelemetryConfigError(f"{source}: scouting.gossip.enabled must be false")
+    for ep in _get(conf, "listen/endpoints") or []:
+        if isinstance(ep, str) and ep.startswith("udp/"):
+            raise TelemetryConfigError(f"{source}: listen endpoint {ep}: UDP endpoints are refused, use tcp/")
+
+
+def open_session(role: str, path: str | None = None, listen: list[str] | None = None,
+                 connect: list[str] | None = None):
+    import zenoh
+    return zenoh.open(session_config(role, path, listen, connect))
+
+
+# ----------------------------------------------------------------------------------------------
+# wire format
+
+
+def encode_batch(kind: int, seq0: int, samples) -> bytes:
+    n = len(samples)
+    width = len(FIELDS[kind])
+    out = bytearray(_HEADER.pack(VERSION, kind, n, seq0))
+    pack = struct.Struct("<%dd" % width).pack
+    for s in samples:
+        out += pack(*s)
+    return bytes(out)
+
+
+def decode_batch(payload: bytes):
+    """-> (kind, seq0, list of sample tuples); raises ValueError on a malformed payload."""
+    if len(payload) < _HEADER.size:
+        raise ValueError("telemetry batch shorter than its header")
+    version, kind, n, seq0 = _HEADER.unpack_from(payload)
+    if version != VERSION or kind not in FIELDS:
+        raise ValueError(f"telemetry batch of version {version}, kind {kind}: not understood")
+    width = len(FIELDS[kind])
+    if len(payload) != _HEADER.size + 8 * width * n:
+        raise ValueError("telemetry batch length does not match its count")
+    rec = struct.Struct("<%dd" % width)
+    return kind, seq0, [rec.unpack_from(payload, _HEADER.size + i * rec.size) for i in range(n)]
+
+
+class BatchPublisher:
+    """Collects samples and puts them in batches; every put is timed (the loop statistics show
+    what publishing costs). Never blocks: DROP congestion control."""
+
+    def __init__(self, session, key: str, kind: int, batch: int = 10):
+        import zenoh
+        self.pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
+                                             encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM)
+        self.kind, self.batch = kind, batch
+        width = len(FIELDS[kind])
+        self._rec = struct.Struct("<%dd" % width)
+        self._buf = bytearray(_HEADER.size + self._rec.size * batch)
+        self._n = 0
+        self.seq = 0
+        self.put_seconds = array("d")
+        self.errors = 0
+
+    def add(self, sample) -> None:
+        self._rec.pack_into(self._buf, _HEADER.size + self._n * self._rec.size, *sample)
+        self._n += 1
+        if self._n == self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        n = self._n
+        if not n:
+            return
+        _HEADER.pack_into(self._buf, 0, VERSION, self.kind, n, self.seq)
+        payload = bytes(self._buf[: _HEADER.size + n * self._rec.size])
+        t0 = time.perf_counter()
+        try:
+            self.pub.put(payload)
+        except Exception:       # a closed or broken session must never stop the loop
+            self.errors += 1
+        dt = time.perf_counter() - t0
+        if len(self.put_seconds) < 10_000_000:
+            self.put_seconds.append(dt)
+        self.seq += n
+        self._n = 0
+
+
+class ControllerTelemetry:
+    """The controller's side: state batches, 1 Hz timing, events, and the e-stop subscriber."""
+
+    def __init__(self, session, robot: str, batch: int = 10):
+        import zenoh
+        self.session = session
+        self.keys = keys(robot)
+        self.state = BatchPublisher(session, self.keys["state"], KIND_STATE, batch)
+        self._timing = session.declare_publisher(self.keys["timing"], congestion_control=zenoh.CongestionControl.DROP)
+        self._event = session.declare_publisher(self.keys["event"], congestion_control=zenoh.CongestionControl.DROP)
+        self.estop_at: float | None = None       # monotonic time the first e-stop arrived
+        self.estop_from: str = ""
+        self._estop = session.declare_subscriber(self.keys["estop"], self._on_estop)
+
+    def _on_estop(self, sample) -> None:
+        # runs on a zenoh thread: only note the time; the loop acts on it in its next cycle
+        if self.estop_at is None:
+            self.estop_at = time.monotonic()
+            try:
+                self.estop_from = bytes(sample.payload.to_bytes()).decode("utf-8", "replace")[:200]
+            except Exception:
+                self.estop_from = ""
+
+    def timing(self, summary: dict) -> None:
+        try:
+            self._timing.put(json.dumps(summary))
+        except Exception:
+            pass
+
+    def event(self, k: int, kind: str, text: str, t: float) -> None:
+        try:
+            self._event.put(json.dumps({"k": k, "kind": kind, "text": text, "t": t}))
+        except Exception:
+            pass
+
+    def put_stats(self) -> dict:
+        s = sorted(self.state.put_seconds)
+        if not s:
+            return {"puts": 0}
+        return {"puts": len(s), "p50_us": round(1e6 * s[len(s) // 2], 2),
+                "p99_us": round(1e6 * s[min(len(s) - 1, int(0.99 * len(s)))], 2), "max_us": round(1e6 * s[-1], 2),
+                "samples": self.state.seq, "errors": self.state.errors}
+
+    def close(self) -> None:
+        self.state.flush()
+        for entity in (self._estop,):
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
