@@ -111,9 +111,11 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
                           stop=lambda: stop["now"], log=log, estop=estop if tele else None)
     log(f"{controller} on {interface}:{channel}, {mode}, "
         + (f"{duration:g} s" if duration is not None else "until stopped"))
+    wall0, cpu0 = time.monotonic(), time.process_time()
     try:
         loop.run()
     finally:
+        wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
         transport.close()
         if tele is not None:
             tele.close()
@@ -129,6 +131,7 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
                     "frames_unknown": node.frames_unknown, "stale_inputs": node.stale_inputs,
                     "send_errors": transport.send_errors, "realtime": loop.rt, "run_k0": node.run_k0,
                     "publish": tele.put_stats() if tele else None,
+                    "cpu_percent": round(100.0 * cpu / wall, 2) if wall > 0 else None,
                     "estop_reaction_ms": round(1e3 * estop_seen["reaction_s"], 3) if estop_seen else None,
                     "windows": windows})
     if tele is not None:
@@ -139,6 +142,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
     if stats_path:
         Path(stats_path).write_text(json.dumps(summary, indent=1))
         import numpy as np
+        np.save(stats_path + ".latency.npy", np.frombuffer(loop.stats.latency, dtype=np.float64))
+        np.save(stats_path + ".compute.npy", np.frombuffer(loop.stats.compute, dtype=np.float64))
         np.save(stats_path + ".sync.npy", np.c_[np.frombuffer(loop.stats.sync_k, dtype=np.int64).astype(float),
                                                  np.frombuffer(loop.stats.sync_t, dtype=np.float64)])
     lat = summary["latency_us"]
