@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/rehearse
 
-.PHONY: all setup rehearse simulate compare test bench clean help
+.PHONY: all setup rehearse simulate compare test bench bench-long clean help
 
 all: rehearse
 
@@ -14,7 +14,8 @@ help:
 	@echo "make simulate   the same run in one process into out/paper/"
 	@echo "make compare    JS-IC, JS-TC and TS-IC side by side into out/compare/"
 	@echo "make test       the whole test suite"
-	@echo "make bench      benchmarks (figures printed as JSON)"
+	@echo "make bench      benchmarks beside their anchors -> bench/results.json, bench/results.md"
+	@echo "make bench-long the same with 10-minute realtime runs"
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,7 +38,13 @@ test: setup
 	$(BIN)/python -m pytest -q
 
 bench: setup
-	$(BIN)/python bench/bench_simulate.py
+	@command -v cyclictest >/dev/null || (apt-get update -qq && apt-get install -y -qq rt-tests) \
+		|| echo "cyclictest unavailable: its anchor figures will be missing"
+	$(BIN)/python bench/run_all.py
+
+bench-long: setup
+	@command -v cyclictest >/dev/null || (apt-get update -qq && apt-get install -y -qq rt-tests) || true
+	$(BIN)/python bench/run_all.py --long
 
 clean:
 	rm -rf out .pytest_cache .hypothesis

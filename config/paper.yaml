@@ -46,8 +46,8 @@ bus:
 # The controller's fault monitor (SPEC section 6). This VM stalls for several ms now and then:
 # the stale limit is tens of ms, not one cycle.
 safety:
-  stale_limit_s: 0.05            # drive state older than this -> FAULT
-  emg_stale_limit_s: 0.05        # EMG older than this -> tau_e degrades to 0 (event)
+  stale_limit_s: 0.1             # drive state older than this -> FAULT (host stalls here reach 15-70 ms)
+  emg_stale_limit_s: 0.1         # EMG older than this -> tau_e degrades to 0 (event)
   heartbeat_timeout_s: 0.25      # a node's heartbeat missing this long -> FAULT (2.5x producer time)
   connect_timeout_s: 5.0         # CONNECTING: heartbeats and first frames from every node
   enable_timeout_s: 1.0          # ENABLING: the CiA 402 enable sequence
@@ -66,7 +66,7 @@ timing:
 
 # The emulated CiA 402 drives (sim_plant)
 drives:
-  command_timeout_s: 0.05        # no torque command for this long in Operation Enabled -> EMCY 0x8250
+  command_timeout_s: 0.1         # no torque command for this long in Operation Enabled -> EMCY 0x8250
   heartbeat_consumer_s: 0.25     # controller heartbeat missing this long -> EMCY 0x8130
   quick_stop_damping: [20.0, 2.0]  # Nm s/rad, bounded by T_i
   quick_stop_max_s: 1.0

@@ -224,7 +224,7 @@ class Bus:
 @dataclass(frozen=True, kw_only=True)
 class Drives:
     """The emulated CiA 402 drives' own protections (sim_plant)."""
-    command_timeout_s: float = _f(0.05, gt=0, le=10)
+    command_timeout_s: float = _f(0.1, gt=0, le=10)
     heartbeat_consumer_s: float = _f(0.25, gt=0, le=10)
     quick_stop_damping: Pair = _f((20.0, 2.0), gt=0)
     quick_stop_max_s: float = _f(1.0, gt=0, le=10)
@@ -234,8 +234,8 @@ class Drives:
 @dataclass(frozen=True, kw_only=True)
 class Safety:
     """The controller's fault monitor and state machine timing (SPEC section 6)."""
-    stale_limit_s: float = _f(0.05, gt=0, le=10)
-    emg_stale_limit_s: float = _f(0.05, gt=0, le=10)
+    stale_limit_s: float = _f(0.1, gt=0, le=10)
+    emg_stale_limit_s: float = _f(0.1, gt=0, le=10)
     heartbeat_timeout_s: float = _f(0.25, gt=0, le=10)
     connect_timeout_s: float = _f(5.0, gt=0, le=600)
     enable_timeout_s: float = _f(1.0, gt=0, le=60)

@@ -231,9 +231,9 @@ class ControllerLoop:
             frames, sample = node.cycle(k)
             for can_id, data in frames:
                 tx.send(can_id, data)
+            c1 = clock()                      # compute: frames in -> commands on the bus
             if sample is not None and sink is not None:
-                sink(sample)
-            c1 = clock()
+                sink(sample)                  # telemetry after the commands; its cost is counted apart
             stats.add(period, late, c1 - c0)
             w = stats.window
             w.frames_in += n_in

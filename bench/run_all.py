@@ -1,0 +1,191 @@
+"""All benchmarks in one invocation, each beside its anchor measured in the same run:
+cyclictest for the loop's wake-up jitter, a no-work echo for the sense -> actuate latency, a
+naive numpy loop for the simulation speed. Writes bench/results.json and bench/results.md.
+
+    make bench            # about 2 minutes
+    make bench-long       # the same with 10-minute realtime runs
+
+Definitions (all microseconds):
+- loop jitter: wake-up latency of the controller's cycle = time it woke minus its absolute
+  deadline (what cyclictest measures for its own thread); late_500us_per_10k: cycles later than
+  500 us, per 10 000.
+- compute: one cycle of the controller node (frames in decoded, EMG pipeline, impedance filter,
+  law, clamp, frames out encoded), measured in-process without a bus.
+- latency: SYNC(k) sent by the controller -> torque command for k received by the plant.
+- telemetry.put_p99_us: zenoh put() of a state batch, inside the loop.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+
+def pct(a, q):
+    return round(float(np.percentile(a, q)), 2) if len(a) else None
+
+
+def cyclictest(seconds: float) -> dict:
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return {"error": "cyclictest not installed (apt-get install rt-tests)"}
+    loops = int(seconds * 1000)
+    res = subprocess.run([exe, "-m", "-p", "80", "-i", "1000", "-l", str(loops), "-q", "-h", "20000"],
+                         capture_output=True, text=True, timeout=seconds + 60)
+    hist = np.zeros(20001)
+    overflows = 0
+    for line in res.stdout.splitlines():
+        if line.startswith("#"):
+            if line.startswith("# Histogram Overflows:"):
+                overflows = int(line.split(":")[1].split()[0])
+            continue
+        parts = line.split()
+        if len(parts) >= 2 and parts[0].isdigit():
+            hist[int(parts[0])] += int(parts[1])
+    n = int(hist.sum()) + overflows
+    cdf = np.cumsum(hist) / max(n, 1)
+    q = lambda p: int(np.searchsorted(cdf, p))  # noqa: E731
+    mx = max((i for i in range(len(hist)) if hist[i]), default=0)
+    late = int(hist[500:].sum()) + overflows
+    return {"cycles": n, "p99_us": q(0.99), "p999_us": q(0.999), "max_us": mx if not overflows else ">20000",
+            "late_500us_per_10k": round(late * 1e4 / max(n, 1), 2)}
+
+
+def realtime_run(seconds: float) -> dict:
+    """sim-plant + rtexo run in realtime, with telemetry on, for ``seconds`` of RUNNING."""
+    channel = f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"
+    zc, zp = (f"tcp/127.0.0.1:{random.randint(20000, 59999)}" for _ in range(2))
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        plant = subprocess.Popen([sys.executable, "-m", "sim_plant", "run", "--bus", channel, "--quiet",
+                                  "--zenoh-listen", zp, "--latency", str(tmp / "cmd.npy")], cwd=ROOT,
+                                 stderr=subprocess.DEVNULL)
+        time.sleep(1.5)
+        ctrl = subprocess.run([sys.executable, "-m", "rtexo", "run", "--bus", channel, "--duration", str(seconds),
+                               "--stats", str(tmp / "loop.json"), "--zenoh-listen", zc, "--quiet"], cwd=ROOT,
+                              capture_output=True, text=True, timeout=seconds * 2 + 60)
+        plant.terminate()
+        plant.wait(timeout=20)
+        if ctrl.returncode != 0:
+            return {"error": f"rtexo run exited {ctrl.returncode}: {ctrl.stderr[-500:]}"}
+        loop = json.loads((tmp / "loop.json").read_text())
+        lat = np.load(tmp / "loop.json.latency.npy") * 1e6
+        sync = np.load(tmp / "loop.json.sync.npy")
+        cmd = np.load(tmp / "cmd.npy")
+    sent = dict(zip(sync[:, 0].astype(int), sync[:, 1]))
+    s2a = np.array([t - sent[int(k)] for k, t in cmd if int(k) in sent]) * 1e6
+    return {"cycles": int(len(lat)), "p99_jitter_us": pct(lat, 99), "p999_jitter_us": pct(lat, 99.9),
+            "max_jitter_us": round(float(lat.max()), 2), "late_500us_per_10k": round(float((lat > 500).sum()) * 1e4 / len(lat), 2),
+            "cpu_percent": loop.get("cpu_percent"), "overruns": loop.get("overruns"), "skipped": loop.get("skipped"),
+            "stale_cycles": loop.get("stale_cycles"), "realtime": loop.get("realtime"),
+            "latency_p50_us": pct(s2a, 50), "latency_p99_us": pct(s2a, 99),
+            "put_p99_us": (loop.get("publish") or {}).get("p99_us"), "put_max_us": (loop.get("publish") or {}).get("max_us"),
+            "period_us": loop.get("period_us")}
+
+
+def compute(cycles: int = 20000) -> dict:
+    """One controller cycle in-process: ingest the plant's frames, cycle(); no bus, no sleep."""
+    from rtexo import protocol
+    from rtexo.config import load_config
+    from rtexo.node import ControllerNode
+    from sim_plant import wearers
+    from sim_plant.node import PlantNode
+    cfg = load_config()
+    w = wearers.make("synthetic", cfg)
+    ctrl, plant = ControllerNode(cfg, "jsic", (0.2, 0.2)), PlantNode(cfg, w, (0.2, 0.2))
+    for cid, d in plant.boot():
+        ctrl.ingest(cid, d)
+    times = np.zeros(cycles)
+    clock = time.perf_counter
+    import gc
+    gc.collect()
+    gc.freeze()
+    for k in range(cycles):
+        _, sync = ctrl.sync_frame(k)
+        frames, _ = plant.on_sync(protocol.decode_sync(sync))
+        plant.advance()
+        t0 = clock()
+        for cid, d in frames:
+            ctrl.ingest(cid, d)
+        cmds, _ = ctrl.cycle(k)
+        times[k] = clock() - t0
+        for cid, d in cmds:
+            plant.on_frame(cid, d)
+    gc.unfreeze()
+    t = times[100:] * 1e6
+    return {"p50_us": pct(t, 50), "p99_us": pct(t, 99), "max_us": round(float(t.max()), 2), "cycles": len(t)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="rtexo benchmarks; writes bench/results.json and results.md")
+    ap.add_argument("--long", action="store_true", help="10-minute realtime runs")
+    ap.add_argument("--out", default=str(ROOT / "bench"))
+    args = ap.parse_args(argv)
+    rt_s = 600.0 if args.long else 30.0
+    ct_s = 600.0 if args.long else 20.0
+    t_all = time.monotonic()
+    print(f"bench: cyclictest {ct_s:g} s ...", file=sys.stderr, flush=True)
+    ct = cyclictest(ct_s)
+    print(f"bench: rtexo realtime loop {rt_s:g} s (plant + controller, telemetry on) ...", file=sys.stderr, flush=True)
+    rt = realtime_run(rt_s)
+    print("bench: latency anchor (no-work echo) 10 s ...", file=sys.stderr, flush=True)
+    from bench_latency import anchor
+    an = anchor(10.0)
+    print("bench: compute per cycle ...", file=sys.stderr, flush=True)
+    cp = compute()
+    print("bench: simulation vs naive numpy ...", file=sys.stderr, flush=True)
+    import bench_simulate
+    import contextlib
+    import io
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        bench_simulate.main(["--repeat", "3"])
+    sim = json.loads(buf.getvalue())
+    from rtexo.busload import load_percent
+    from rtexo.config import load_config
+    results = {
+        "loop.p99_jitter_us": rt.get("p99_jitter_us"), "loop.p999_jitter_us": rt.get("p999_jitter_us"),
+        "loop.max_jitter_us": rt.get("max_jitter_us"), "loop.late_500us_per_10k": rt.get("late_500us_per_10k"),
+        "loop.cyclictest_p99_us": ct.get("p99_us"), "loop.cyclictest_p999_us": ct.get("p999_us"),
+        "loop.cyclictest_max_us": ct.get("max_us"),
+        "loop.cyclictest_late_500us_per_10k": ct.get("late_500us_per_10k"),
+        "loop.p99_ratio_to_cyclictest": (round(rt["p99_jitter_us"] / ct["p99_us"], 2)
+                                         if rt.get("p99_jitter_us") and ct.get("p99_us") else None),
+        "loop.cpu_percent": rt.get("cpu_percent"), "loop.overruns": rt.get("overruns"),
+        "loop.skipped": rt.get("skipped"), "loop.stale_cycles": rt.get("stale_cycles"), "loop.cycles": rt.get("cycles"),
+        "loop.sched_fifo": (rt.get("realtime") or {}).get("sched_fifo"),
+        "compute.p50_us": cp["p50_us"], "compute.p99_us": cp["p99_us"], "compute.max_us": cp["max_us"],
+        "latency.p50_us": rt.get("latency_p50_us"), "latency.p99_us": rt.get("latency_p99_us"),
+        "latency.anchor_p50_us": an["p50_us"], "latency.anchor_p99_us": an["p99_us"],
+        "simulate.seconds": sim["simulate.seconds"], "simulate.naive_seconds": sim["simulate.naive_seconds"],
+        "simulate.speedup_vs_naive": sim["simulate.speedup_vs_naive"],
+        "simulate.naive_core_seconds": sim["simulate.naive_core_seconds"],
+        "simulate.speedup_vs_naive_core": sim["simulate.speedup_vs_naive_core"],
+        "telemetry.put_p99_us": rt.get("put_p99_us"), "telemetry.put_max_us": rt.get("put_max_us"),
+        "bus_load.worst_case_percent": round(load_percent(load_config()), 2),
+        "meta.long": args.long, "meta.seconds": round(time.monotonic() - t_all, 1),
+        "meta.host": os.uname().nodename, "meta.errors": [x["error"] for x in (ct, rt) if "error" in x],
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    lines = ["| key | value |", "| --- | --- |"] + [f"| `{k}` | {v} |" for k, v in results.items()]
+    (out / "results.md").write_text("# rtexo benchmarks\n\n" + "\n".join(lines) + "\n")
+    print(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
