@@ -331,6 +331,9 @@ def cmd_rehearse(args) -> int:
               f"{loop.get('skipped')}, stale {loop.get('stale_cycles')}; controller exit {res['controller_exit']}, "
               f"plant exit {res['plant_exit']}", file=sys.stderr)
     if res["controller_exit"] != 0 or res["plant_exit"] != 0:
+        why = res["loop"].get("fault") or "see raw/controller.log and raw/plant.log"
+        print(f"rtexo: rehearsal failed: controller exit {res['controller_exit']}, plant exit "
+              f"{res['plant_exit']}: {why}", file=sys.stderr)
         return EXIT_FAILURE
     return EXIT_BOUND if report.bounds_violated(report.metrics(result, cfg)) else EXIT_OK
 

@@ -7,9 +7,11 @@ parallel do not hear each other; nothing is sent off this host (TTL 0, 127.0.0.1
 from __future__ import annotations
 
 import gc
+import os
 import random
 import re
 import select
+import shutil
 import socket
 import statistics
 import struct
@@ -118,6 +120,8 @@ def test_socket_is_pinned_to_loopback(buses, port, channel):
     assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP) == 1
     assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= 1 << 20
     assert sock.getsockname() == (GROUP, port)          # bound to the group, not 0.0.0.0
+    if sys.platform.startswith("linux"):                 # IP_MULTICAST_ALL (49): only groups it joined, where
+        assert sock.getsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49)) == 0
     assert bus.fileno() == sock.fileno()
 
 
@@ -146,6 +150,91 @@ def test_unicast_datagram_to_the_port_is_not_a_frame(buses, port, channel):
         raw.sendto(datagram, (GROUP, port))
         msg = bus.recv(2.0)
     assert msg is not None and msg.arbitration_id == 0x181 and bytes(msg.data) == _frame(1)
+
+
+INJECT_RECEIVER = textwrap.dedent("""
+    import select, socket, sys, time
+    import can
+    group, port, ready = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+    # another program on this host joins the group on the outside interface
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("", port + 1))
+    other.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + socket.inet_aton("10.77.0.1"))
+    # the control: bound to the group and joined on lo only, but IP_MULTICAST_ALL left on. (Not
+    # SO_REUSEPORT: in one reuseport group with the bus, the kernel would hand each outside
+    # datagram to one member picked by a flow hash, the bus included, whatever its filter says.)
+    control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    control.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    control.bind((group, port))
+    control.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + socket.inet_aton("127.0.0.1"))
+    bus = can.Bus(interface="udp_loopback", channel=f"{group}:{port}")
+    open(ready, "w").close()
+    got_control = got_bus = 0
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end and got_control < 5:
+        r, _, _ = select.select([control, bus], [], [], 0.1)
+        if control in r:
+            control.recv(4096); got_control += 1
+        if bus in r and bus.recv(0) is not None:
+            got_bus += 1
+    open(ready + ".done", "w").close()
+    time.sleep(0.1)
+    while bus.recv(0) is not None:
+        got_bus += 1
+    print(f"control {got_control} bus {got_bus}", flush=True)
+    bus.shutdown()
+""")
+
+INJECT_SENDER = textwrap.dedent("""
+    import os, socket, sys, time
+    from rtexo.buses.udp_loopback import _HEADER
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("10.77.0.2"))
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+    end = time.monotonic() + 3.0            # until the receiver has heard enough (the link may take a moment)
+    while time.monotonic() < end and not os.path.exists(sys.argv[3] + ".done"):
+        s.sendto(_HEADER.pack(999, 0.0, 0x181, 0, 8) + b"INJECTED", (sys.argv[1], int(sys.argv[2])))
+        time.sleep(0.02)
+""")
+
+INJECT_SHELL = """
+set -u
+fail() { echo "setup: $*" >&2; exit 97; }
+ip link set lo up || fail "lo"
+unshare -n sleep 20 & PEER=$!
+trap 'kill $PEER 2>/dev/null' EXIT
+sleep 0.2
+ip link add va type veth peer name vb || fail "veth"
+ip link set vb netns $PEER || fail "netns"
+ip addr add 10.77.0.1/24 dev va && ip link set va up || fail "va"
+nsenter -t $PEER -n sh -c 'ip link set lo up && ip addr add 10.77.0.2/24 dev vb && ip link set vb up &&
+  ip route add 224.0.0.0/4 dev vb' || fail "vb"
+"$PY" -c "$RECEIVER" "$GROUP" "$PORT" "$READY" & RX=$!
+for i in $(seq 100); do [ -e "$READY" ] && break; sleep 0.1; done
+[ -e "$READY" ] || { echo "receiver not ready" >&2; exit 1; }
+nsenter -t $PEER -n "$PY" -c "$SENDER" "$GROUP" "$PORT" "$READY"
+wait $RX
+"""
+
+
+@pytest.mark.skipif(not (sys.platform.startswith("linux") and os.geteuid() == 0
+                         and all(shutil.which(x) for x in ("unshare", "nsenter", "ip"))),
+                    reason="needs root, unshare, nsenter and ip to build a private network namespace")
+def test_no_frame_from_another_host_even_when_the_group_is_joined_outside(tmp_path, port):
+    """In a network namespace of our own (nothing reaches the real network): a second namespace
+    behind a veth pair plays another host and sends to the group. Another program here has joined
+    the group on the veth side. A socket bound to the group and joined on lo only still hears the
+    outsider (the control); the udp_loopback bus does not (IP_MULTICAST_ALL off)."""
+    env = dict(os.environ, PY=sys.executable, RECEIVER=INJECT_RECEIVER, SENDER=INJECT_SENDER, GROUP=GROUP,
+               PORT=str(port), READY=str(tmp_path / "ready"))
+    res = subprocess.run(["unshare", "-n", "bash", "-c", INJECT_SHELL], cwd=REPO, env=env, capture_output=True,
+                         text=True, timeout=60)
+    if res.returncode == 97 or "Operation not permitted" in res.stderr:
+        pytest.skip(f"cannot build the namespaces here: {res.stderr.strip()[-300:]}")
+    assert res.returncode == 0, res.stderr
+    control, got = map(int, res.stdout.split()[1::2])
+    assert control >= 5, f"the control heard {control} frames: the test did not inject anything ({res.stderr})"
+    assert got == 0, f"udp_loopback accepted {got} frames from another host"
 
 
 def test_big_receive_buffer_holds_a_burst_the_default_loses(buses, port, channel):
@@ -609,7 +698,7 @@ def test_faulty_bus_both_directions_keep_held_frames_apart(buses, channel):
         time.sleep(0.001)
     time.sleep(0.05)
     local, remote = [], []
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + 0.4
     while time.monotonic() < deadline:
         local.extend(f.poll())                 # also releases the held tx frames
         remote.extend(plain.poll())

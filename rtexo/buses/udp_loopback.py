@@ -74,7 +74,6 @@ class _LoopbackTransport(GeneralPurposeUdpMulticastBus):
                 # host to the group reaches this socket even though it is bound to the group address
                 sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
             if sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) < RCVBUF_BYTES and hasattr(socket, "SO_RCVBUFFORCE"):
                 try:

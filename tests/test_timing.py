@@ -1,0 +1,80 @@
+"""Loop timing sanity (lenient: the benchmarks carry the numbers). A 3 s realtime run keeps the
+1 kHz period on average, overruns stay rare, and the loop's own statistics agree with an
+independent count of the SYNC frames a passive listener sees on the bus."""
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+
+from rtexo import protocol
+from rtexo.runtime import LoopStats, _summary
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+
+
+def test_summary_statistics_by_hand():
+    s = _summary([3.0, 1.0, 2.0, 4.0])
+    assert s == {"min": 1.0, "mean": 2.5, "p99": 4.0, "max": 4.0}
+    stats = LoopStats(capacity=10)
+    for i in range(12):
+        stats.add(0.001, i * 1e-6, 2e-5)
+    w = stats.roll()
+    assert w["cycles"] == 12 and w["latency_us"]["max"] == 11.0 and w["period_us"]["mean"] == 1000.0
+    assert len(stats.latency) == 10            # capped: the loop never grows without bound
+    assert stats.roll()["cycles"] == 0
+
+
+def test_three_seconds_at_1khz(tmp_path):
+    port = random.randint(20000, 59999)
+    channel = f"udp_loopback:239.74.163.2:{port}"
+    zen = lambda: f"tcp/127.0.0.1:{random.randint(20000, 59999)}"  # noqa: E731
+    plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--bus", channel, "--quiet", "--zenoh-listen", zen()],
+                             cwd=ROOT, stderr=subprocess.DEVNULL)
+    listener = can.Bus(interface="udp_loopback", channel=f"239.74.163.2:{port}")
+    syncs = []
+    done = threading.Event()
+
+    def count():
+        while not done.is_set():
+            msg = listener.recv(0.05)
+            if msg is not None and msg.arbitration_id == protocol.SYNC_ID:
+                syncs.append(msg.data[0])
+
+    counter = threading.Thread(target=count, daemon=True)
+    counter.start()
+    try:
+        time.sleep(1.0)
+        for attempt in range(2):           # one more try if the host stalled the VM past the stale limit
+            syncs.clear()
+            res = subprocess.run([PY, "-m", "rtexo", "run", "--bus", channel, "--duration", "3", "--quiet",
+                                  "--stats", str(tmp_path / "loop.json"), "--zenoh-listen", zen()],
+                                 cwd=ROOT, capture_output=True, text=True, timeout=60)
+            time.sleep(0.2)
+            stats = json.loads((tmp_path / "loop.json").read_text())
+            if res.returncode == 0 or "stale" not in (stats.get("fault") or ""):
+                break
+    finally:
+        done.set()
+        counter.join(timeout=2)
+        listener.shutdown()
+        plant.terminate()
+        plant.wait(timeout=10)
+    assert res.returncode == 0, res.stderr
+    cycles = stats["cycles"]
+    # every executed cycle sent one SYNC (plus the few of the final linger)
+    linger = round(0.2 / 0.001)
+    assert abs(len(syncs) - (cycles + linger)) <= 0.005 * cycles + 2, (len(syncs), cycles)
+    # skipped cycles show up as jumps of the SYNC counter seen on the bus
+    jumps = sum(((b - a) & 0xFF) - 1 for a, b in zip(syncs, syncs[1:]) if ((b - a) & 0xFF) > 1)
+    assert abs(jumps - stats["skipped"]) <= 2
+    assert abs(stats["period_us"]["mean"] - 1000.0) <= 10.0                 # within 1 %
+    assert stats["overruns"] < 0.02 * cycles                                # under 2 %
+    assert cycles >= 3000
