@@ -90,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh", metavar="FILE.json5", help="zenoh session config (default: config/zenoh-controller.json5)")
     p.add_argument("--zenoh-listen", metavar="ENDPOINT", help="listen endpoint, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--no-telemetry", action="store_true", help="no zenoh session: no telemetry, no network e-stop")
+    p.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a telemetry subscriber (a recorder) before starting")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
 
@@ -278,7 +280,8 @@ def cmd_run(args) -> int:
     try:
         return run_controller(cfg, bus=args.bus, mode=args.mode, controller=args.controller,
                               duration=args.duration, record=args.record, stats_path=args.stats, quiet=args.quiet,
-                              telemetry=not args.no_telemetry, zenoh_config=args.zenoh, zenoh_listen=args.zenoh_listen)
+                              telemetry=not args.no_telemetry, zenoh_config=args.zenoh, zenoh_listen=args.zenoh_listen,
+                              wait_subscriber_s=args.wait_subscriber)
     except (BusSpecError, TelemetryConfigError, TelemetryUnavailable) as exc:
         raise UsageError(str(exc)) from None
 
@@ -321,8 +324,10 @@ def cmd_rehearse(args) -> int:
         from rtexo.figures import write_figures
         write_figures([result], cfg, out)
     loop = {k: v for k, v in res["loop"].items() if k != "windows"}
-    summary = report.write_reports([result], cfg, out, extra={"human": spec, "mode": f"rehearse/{args.mode}",
-                                                             "loop": loop})
+    rec_state = (res.get("recorder") or {}).get("state") or {}
+    summary = report.write_reports([result], cfg, out, extra={
+        "human": spec, "mode": f"rehearse/{args.mode}", "loop": loop, "recorded_by": res.get("source"),
+        "recorder_samples": rec_state.get("samples"), "recorder_lost_samples": rec_state.get("lost")})
     if not args.quiet:
         _print_summary(summary)
         lat, per = loop.get("latency_us", {}), loop.get("period_us", {})
@@ -330,6 +335,8 @@ def cmd_rehearse(args) -> int:
               f"wake-up latency p99 {lat.get('p99')} us, overruns {loop.get('overruns')}, skipped "
               f"{loop.get('skipped')}, stale {loop.get('stale_cycles')}; controller exit {res['controller_exit']}, "
               f"plant exit {res['plant_exit']}", file=sys.stderr)
+        print(f"recorder ({res.get('source')}): {rec_state.get('samples')} samples, {rec_state.get('lost')} lost "
+              f"by sequence number", file=sys.stderr)
     if res["controller_exit"] != 0 or res["plant_exit"] != 0:
         why = res["loop"].get("fault") or "see raw/controller.log and raw/plant.log"
         print(f"rtexo: rehearsal failed: controller exit {res['controller_exit']}, plant exit "

@@ -34,7 +34,8 @@ def controller_mvc_from_config(cfg: Config) -> tuple[float, ...]:
 
 def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, duration: float | None,
                    record: str | None, stats_path: str | None, quiet: bool = False,
-                   telemetry: bool = True, zenoh_config: str | None = None, zenoh_listen: str | None = None) -> int:
+                   telemetry: bool = True, zenoh_config: str | None = None, zenoh_listen: str | None = None,
+                   wait_subscriber_s: float = 0.0) -> int:
     mvc = controller_mvc_from_config(cfg)
     interface, channel = parse_bus(bus) if bus else (cfg.bus.interface, cfg.bus.channel)
     t0 = time.monotonic()
@@ -55,6 +56,13 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
             raise TelemetryUnavailable(f"zenoh session could not open ({exc}); use --zenoh-listen "
                                        "tcp/127.0.0.1:PORT for another port, or --no-telemetry") from None
         tele = ControllerTelemetry(session, cfg.robot.name)
+        if wait_subscriber_s > 0:
+            # a rehearsal starts its recorder first; wait for it so the first cycle is recorded too
+            until = time.monotonic() + wait_subscriber_s
+            while not tele.has_subscriber() and time.monotonic() < until:
+                time.sleep(0.01)
+            if not tele.has_subscriber():
+                log(f"no telemetry subscriber after {wait_subscriber_s:g} s: starting without one")
     writer = None
     meta = {"process": "rtexo run", "controller": controller, "mode": mode,
             "config": str(Path(cfg.source).resolve()), "dt": cfg.cycle.dt, "bus": f"{interface}:{channel}"}
@@ -75,7 +83,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
     def on_window(w: dict) -> None:
         windows.append(w)
         if tele is not None:
-            w = dict(w, state=node.state.name, t=_run_time(node, cfg), publish=tele.put_stats())
+            w = dict(w, state=node.state.name, t=_run_time(node, cfg), put_max_us=tele.window_roll())
+            windows[-1] = w
             tele.timing(w)
         p, lat, comp = w["period_us"], w["latency_us"], w["compute_us"]
         log(f"{node.state.name:<9} t={_run_time(node, cfg):7.2f} s  period p99 {p['p99']} us max {p['max']} us  "

@@ -159,6 +159,7 @@ class BatchPublisher:
         self.seq = 0
         self.put_seconds = array("d")
         self.errors = 0
+        self.window_max = 0.0           # the slowest put since the last window_roll()
 
     def add(self, sample) -> None:
         self._rec.pack_into(self._buf, _HEADER.size + self._n * self._rec.size, *sample)
@@ -180,6 +181,8 @@ class BatchPublisher:
         dt = time.perf_counter() - t0
         if len(self.put_seconds) < 10_000_000:
             self.put_seconds.append(dt)
+        if dt > self.window_max:
+            self.window_max = dt
         self.seq += n
         self._n = 0
 
@@ -218,6 +221,17 @@ class ControllerTelemetry:
             self._event.put(json.dumps({"k": k, "kind": kind, "text": text, "t": t}))
         except Exception:
             pass
+
+    def has_subscriber(self) -> bool:
+        try:
+            return bool(self.state.pub.matching_status.matching)
+        except Exception:
+            return False
+
+    def window_roll(self) -> float:
+        """-> the slowest put (microseconds) since the previous call."""
+        m, self.state.window_max = self.state.window_max, 0.0
+        return round(1e6 * m, 2)
 
     def put_stats(self) -> dict:
         s = sorted(self.state.put_seconds)

@@ -21,8 +21,9 @@ from mcap.reader import make_reader
 from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS, TRUTH_INT_FIELDS
 from rtexo.recording import (TruncatedRecordingError, count_sequence_gaps, read_json_messages, read_run,
                              state_topic, timing_topic, truth_topic, event_topic)
-from rtexo.telemetry import (CONFIG_DIR, KIND_TRUTH, BatchPublisher, ControllerTelemetry, keys, open_session,
-                             session_config)
+from rtexo.telemetry import (CONFIG_DIR, KIND_STATE, KIND_TRUTH, BatchPublisher, ControllerTelemetry, keys,
+                             open_session, session_config)
+from tools.recorder import RotatingRecording, SequenceCount
 from tools.telemetry import main as telemetry
 
 REPO = Path(__file__).resolve().parents[1]
@@ -267,6 +268,29 @@ def test_rotation_by_duration_covers_the_run_without_gaps_between_files(robot, t
     assert np.array_equal(np.concatenate([r.column("k") for r in runs]), np.arange(3500))
     assert np.array_equal(np.concatenate([r.truth_column("k") for r in runs]), np.arange(3500))
     assert all(count_sequence_gaps(path) == 0 for path in files)
+
+
+def test_rotation_by_size_keeps_files_near_the_limit_and_splits_no_batch(tmp_path):
+    out = tmp_path / "size.mcap"
+    recording = RotatingRecording(out, ROBOT, {"mode": "record"}, max_bytes=200_000)
+    for seq0 in range(0, 8000, 10):
+        recording.add_batch(KIND_STATE, seq0, [state_sample(k) for k in range(seq0, seq0 + 10)])
+    recording.close()
+    assert recording.paths[:2] == [out, tmp_path / "size-001.mcap"] and len(recording.paths) >= 4
+    sizes = [path.stat().st_size for path in recording.paths]
+    assert all(size <= 1.15 * 200_000 for size in sizes) and all(size >= 150_000 for size in sizes[:-1])
+    ks = np.concatenate([read_run(path).column("k") for path in recording.paths])
+    assert np.array_equal(ks, np.arange(8000))
+    assert all(len(read_run(path).column("k")) % 10 == 0 for path in recording.paths)
+
+
+def test_lost_samples_are_the_gaps_between_received_batches():
+    count = SequenceCount()
+    for seq0 in (500, 510, 540, 550):          # joined at 500: nothing before counts as lost
+        count.take(seq0, 10)
+    assert count.summary() == {"samples": 40, "lost": 20, "first_seq": 500, "last_seq": 559, "restarts": 0}
+    count.take(0, 10)                          # the publisher started again
+    assert (count.lost, count.restarts, count.last_seq) == (20, 1, 9)
 
 
 # ----------------------------------------------------------------------------------------------

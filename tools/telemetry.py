@@ -1,24 +1,39 @@
-"""The ``rtexo-telemetry`` command line: work with run recordings (SPEC sections 7 and 8).
+"""The ``rtexo-telemetry`` command line (SPEC sections 7 and 8): the live telemetry (record,
+tail, estop over zenoh) and run recordings (export, report, plot).
 
 Exit codes: 0 ok, 1 runtime failure, 2 usage, config or recording error, 3 safety bound violated.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rtexo.config import DEFAULT_CONFIG, Config, ConfigError, load_config
 from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS
-from rtexo.recording import RecordingError, TruncatedRecordingError, read_meta, read_run
-from rtexo.simulate import RunResult
+from rtexo.telemetry import TelemetryConfigError
+
+# rtexo.recording (and through it the simulation and scipy, 0.7 s) is imported by the commands
+# that read or write recordings only: tail and estop start in a fraction of that.
+if TYPE_CHECKING:
+    from rtexo.simulate import RunResult
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_BOUND = 0, 1, 2, 3
 PROG = "rtexo-telemetry"
+DEFAULT_ROBOT = "paper2dof"           # the robot of config/paper.yaml
 
 EPILOG = """\
 examples:
+  rtexo-telemetry record --out run.mcap                            until Ctrl-C; waits for the publishers
+  rtexo-telemetry record --out run.mcap --max-duration 600 --stats rec.json
+                                                                   run.mcap, run-001.mcap, ... 10 min each
+  rtexo-telemetry tail --fields t,q1,q2,tau1,tau2 --rate 5         live table of the controller's state
+  rtexo-telemetry tail truth                                       the plant's ground truth instead
+  rtexo-telemetry estop --reason "wearer asked to stop"            e-stop the controller over zenoh
   rtexo-telemetry export out/simulate/run.mcap --csv run.csv      state samples, one row per cycle
   rtexo-telemetry export run.mcap --truth --csv truth.csv          the plant's ground truth instead
   rtexo-telemetry export run.mcap --csv - | head                   CSV to standard output
@@ -29,7 +44,9 @@ examples:
   rtexo-telemetry plot run.mcap --out figs                         PNG figures of Figs. 1-4
 
 A recording's own config (its "config" metadata) is used for reports and figures; if that file
-no longer exists, config/paper.yaml is.
+no longer exists, config/paper.yaml is. The live commands open a zenoh session from
+config/zenoh-tools.json5 (loopback only, no scouting; connects to the controller on
+tcp/127.0.0.1:7447 and the plant on tcp/127.0.0.1:7448) unless --zenoh or --connect say otherwise.
 exit codes: 0 ok, 1 runtime failure, 2 usage, config or recording error, 3 safety bound violated.
 """
 
@@ -51,6 +68,7 @@ def _note(message: str) -> None:
 
 
 def _read(path: str, allow_truncated: bool) -> RunResult:
+    from rtexo.recording import TruncatedRecordingError, read_run
     try:
         return read_run(path)
     except TruncatedRecordingError as exc:
@@ -62,6 +80,7 @@ def _read(path: str, allow_truncated: bool) -> RunResult:
 
 def _config_of(path: str) -> Config:
     """The config a recording was made with, or the default config if that file is gone."""
+    from rtexo.recording import read_meta
     recorded = read_meta(path).get("config")
     if recorded and Path(recorded).is_file():
         return load_config(recorded)
@@ -133,15 +152,112 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_record(args) -> int:
+    from tools.recorder import record, summary_line
+    out = Path(args.out) if args.out else Path(f"{args.robot}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    if args.stats:
+        _check_writable(args.stats, "--stats")
+    try:
+        stats = record(out, args.robot, connect=args.connect, zenoh_config=args.zenoh,
+                       max_bytes=args.max_size * 1e6 if args.max_size else None,
+                       max_seconds=args.max_duration, quiet=args.quiet, log=lambda m: _note(f"record: {m}"))
+    except OSError as exc:              # e.g. the disk filled up: what was written is closed
+        _error(f"record: cannot write the recording ({exc.strerror or exc})")
+        return EXIT_FAILURE
+    _note(f"record: {summary_line(stats)}")
+    for problem in stats["problems"]:
+        _note(f"record: warning: a message could not be recorded: {problem}")
+    if args.stats:
+        try:
+            Path(args.stats).write_text(json.dumps(stats, indent=1) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise UsageError(f"--stats {args.stats}: cannot write ({exc.strerror})") from None
+    return EXIT_OK
+
+
+def cmd_tail(args) -> int:
+    from tools.tail import TailError, tail
+    try:
+        return tail(args.keyexpr, args.robot, args.fields, rate=args.rate, count=args.count,
+                    connect=args.connect, zenoh_config=args.zenoh)
+    except TailError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_estop(args) -> int:
+    import zenoh
+    from rtexo.telemetry import keys, open_session
+    key = keys(args.robot)["estop"]
+    reason = args.reason if args.reason is not None else f"rtexo-telemetry estop (pid {os.getpid()})"
+    session = open_session("tools", args.zenoh, connect=args.connect)
+    try:
+        publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                              priority=zenoh.Priority.REAL_TIME, express=True)
+        # a put before the controller's subscriber is known here would go nowhere
+        deadline = time.monotonic() + args.timeout
+        while not publisher.matching_status.matching:
+            if time.monotonic() >= deadline:
+                _error(f"no controller subscribed to {key} within {args.timeout:g} s; nothing sent")
+                return EXIT_FAILURE
+            time.sleep(0.01)
+        publisher.put(reason.encode("utf-8"))
+    finally:
+        session.close()                 # closing flushes what is queued onto the link
+    _note(f"e-stop sent on {key}: {reason}")
+    return EXIT_OK
+
+
+def _check_writable(path: str, option: str) -> None:
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise UsageError(f"{option} {path}: is a directory")
+    if not folder.is_dir():
+        raise UsageError(f"{option} {path}: folder {folder} does not exist")
+    if not os.access(target if target.exists() else folder, os.W_OK):
+        raise UsageError(f"{option} {path}: not writable")
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
+    return value
+
+
 # ----------------------------------------------------------------------------------------------
 # parser
+
+
+def _live_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default=DEFAULT_ROBOT, metavar="NAME",
+                   help=f"the robot's name in the keys rtexo/<robot>/... (default: {DEFAULT_ROBOT})")
+    p.add_argument("--connect", nargs="+", action="extend", metavar="EP",
+                   help="zenoh endpoints to connect to instead of the config's, e.g. "
+                        "tcp/127.0.0.1:7447 tcp/127.0.0.1:7448")
+    p.add_argument("--zenoh", metavar="CONFIG.json5",
+                   help="zenoh session config (default: config/zenoh-tools.json5); scouting must be off")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
-        description="Work with rtexo run recordings (MCAP files with JSON messages, which also open "
-                    "in Foxglove): export them to CSV, write the paper's report and figures.")
+        description="Record, watch and e-stop the live telemetry (zenoh), and work with run "
+                    "recordings (MCAP files with JSON messages, which also open in Foxglove): export "
+                    "them to CSV, write the paper's report and figures.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     truncated_help = ("use what a recording cut short (recorder killed) holds, up to its last "
@@ -168,6 +284,53 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", metavar="DIR", help="output folder (default: the first recording's folder)")
         p.add_argument("--allow-truncated", action="store_true", help=truncated_help)
         p.set_defaults(func=func)
+
+    p = sub.add_parser("record", help="record the live telemetry to MCAP (until Ctrl-C or SIGTERM)",
+                       description="Subscribe to rtexo/<robot>/** and write the state and truth samples "
+                                   "(with the publishers' sequence numbers), events and the 1 Hz timing to "
+                                   "MCAP (JSON schemas, zstd chunks; opens in Foxglove). Waits for the "
+                                   "publishers to appear. Samples lost on the way are counted from "
+                                   "sequence gaps and reported at the end. SIGINT or SIGTERM closes the "
+                                   "file cleanly (exit 0); a killed recorder leaves a file readable up to "
+                                   "its last complete chunk.")
+    p.add_argument("--out", metavar="FILE.mcap",
+                   help="the recording; parts after a rotation are FILE-001.mcap, FILE-002.mcap, ... "
+                        "(default: <robot>-<date>-<time>.mcap here)")
+    p.add_argument("--max-size", type=_positive, metavar="MB",
+                   help="start a new part once a file holds this many MB (10^6 bytes) on disk "
+                        "(it may pass them by one compressed chunk, an eighth of them at most)")
+    p.add_argument("--max-duration", type=_positive, metavar="S",
+                   help="start a new part once a file spans this many seconds")
+    p.add_argument("--stats", metavar="FILE.json",
+                   help="write the counts at exit: per topic samples, lost, first_seq, last_seq; "
+                        "events, files, CPU")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (the summary is still printed)")
+    _live_options(p)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("tail", help="a live table of chosen fields, decimated",
+                       description="Print a header and then, every 1/RATE s, the latest sample's chosen "
+                                   "fields in fixed-width columns; the controller's events as '# event' "
+                                   "lines as they arrive. Ctrl-C stops.")
+    p.add_argument("keyexpr", nargs="?", metavar="KEYEXPR",
+                   help="state (default), truth, or a key expression ending in /state or /plant/truth")
+    p.add_argument("--fields", metavar="F1,F2,...",
+                   help="columns (default t,k,q1,q2,qd1,qd2,tau1,tau2; truth: t,k,q1,q2,tau_e1,tau_e2,"
+                        "tau1,tau2); state fields: " + ",".join(STATE_FIELDS))
+    p.add_argument("--rate", type=_positive, default=10.0, metavar="HZ", help="lines per second (default 10)")
+    p.add_argument("--count", type=_count, metavar="N", help="exit after N lines")
+    _live_options(p)
+    p.set_defaults(func=cmd_tail)
+
+    p = sub.add_parser("estop", help="e-stop the controller over zenoh",
+                       description="Publish one e-stop on rtexo/<robot>/cmd/estop once the controller's "
+                                   "subscriber is seen, then exit 0; exit 1 if no controller appears "
+                                   "within --timeout.")
+    p.add_argument("--reason", metavar="TEXT", help="the reason, shown in the controller's fault event")
+    p.add_argument("--timeout", type=_positive, default=5.0, metavar="S",
+                   help="how long to wait for the controller (default 5)")
+    _live_options(p)
+    p.set_defaults(func=cmd_estop)
     return parser
 
 
@@ -179,12 +342,21 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     try:
         return args.func(args)
-    except (UsageError, RecordingError, ConfigError) as exc:
+    except (UsageError, ConfigError, TelemetryConfigError) as exc:
         _error(str(exc))
         return EXIT_USAGE
     except KeyboardInterrupt:
         _error("interrupted")
         return EXIT_FAILURE
+    except Exception as exc:
+        recording = sys.modules.get("rtexo.recording")      # loaded if the command used recordings
+        if recording is not None and isinstance(exc, recording.RecordingError):
+            _error(str(exc))
+            return EXIT_USAGE
+        if type(exc).__name__ == "ZError":                  # e.g. a session whose port is taken
+            _error(f"zenoh: {exc}")
+            return EXIT_FAILURE
+        raise
 
 
 if __name__ == "__main__":

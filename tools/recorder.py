@@ -1,0 +1,270 @@
+"""The recorder process (SPEC section 7): zenoh telemetry in, rotating MCAP recordings out.
+
+One subscriber on ``rtexo/<robot>/**`` with a FIFO handler, polled from the main thread, so every
+file write happens in one thread and nothing runs on zenoh's threads but the handler's push.
+State and truth batches become one MCAP message per sample, keeping the publisher's sequence
+numbers; events and the 1 Hz timing are JSON messages on their own channels. Samples lost on the
+way (the publishers drop rather than block) show as gaps between consecutive batches.
+"""
+from __future__ import annotations
+
+import json
+import resource
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from rtexo.recording import CHUNK_BYTES, TIMING_SCHEMA, RunWriter, timing_topic
+from rtexo.telemetry import KIND_STATE, KIND_TRUTH, decode_batch, keys, session_config
+
+# zenoh's default FIFO holds 256 messages, 1.3 s of state and truth at 1 kHz in batches of 10; a
+# full FIFO stalls zenoh's receive thread and then the publishers drop. 8192 messages ride out a
+# 40 s stall (about 25 MB at most).
+FIFO_CAPACITY = 8192
+IDLE_SLEEP_S = 0.005          # poll period when the FIFO is empty (a batch comes every 10 ms)
+PROGRESS_S = 5.0
+
+
+@dataclass
+class SequenceCount:
+    """Samples received on one batched topic and the samples lost, counted from the gaps between
+    consecutive batches (none before the first batch received)."""
+    samples: int = 0
+    lost: int = 0
+    first_seq: int | None = None
+    last_seq: int | None = None
+    restarts: int = 0             # a batch numbered at or before the last one: the publisher restarted
+
+    def take(self, seq0: int, n: int) -> None:
+        if self.last_seq is None:
+            self.first_seq = seq0
+        elif seq0 > self.last_seq + 1:
+            self.lost += seq0 - self.last_seq - 1
+        elif seq0 <= self.last_seq:
+            self.restarts += 1
+        self.samples += n
+        self.last_seq = seq0 + n - 1
+
+    def summary(self) -> dict:
+        return {"samples": self.samples, "lost": self.lost, "first_seq": self.first_seq,
+                "last_seq": self.last_seq, "restarts": self.restarts}
+
+
+def part_path(out: Path, index: int) -> Path:
+    """FILE.mcap, then FILE-001.mcap, FILE-002.mcap, ..."""
+    return out if index == 0 else out.with_name(f"{out.stem}-{index:03d}{out.suffix}")
+
+
+class RotatingRecording:
+    """RunWriter files in sequence: a new one once the current one holds more than ``max_bytes``
+    on disk (it can exceed them by one compressed chunk, at most an eighth of them) or spans more
+    than ``max_seconds`` since its first message. A batch is never split across files, so the
+    files' sequence numbers follow on without a gap."""
+
+    def __init__(self, out: Path, robot: str, meta: dict, max_bytes: float | None = None,
+                 max_seconds: float | None = None):
+        self.out, self.robot, self.meta = out, robot, meta
+        self.max_bytes, self.max_seconds = max_bytes, max_seconds
+        # a file can outgrow max_bytes by the chunk being filled: keep that a small part of it
+        self.chunk_bytes = CHUNK_BYTES if max_bytes is None else int(min(CHUNK_BYTES, max(1 << 16, max_bytes / 8)))
+        self.paths: list[Path] = []
+        self._open()
+
+    def _open(self) -> None:
+        path = part_path(self.out, len(self.paths))
+        self.writer = RunWriter(path, {**self.meta, "part": len(self.paths),
+                                       "opened": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, self.robot,
+                                chunk_bytes=self.chunk_bytes)
+        self._timing = self.writer.add_json_channel(timing_topic(self.robot), TIMING_SCHEMA)
+        self.paths.append(path)
+        self._first_message_at: float | None = None
+
+    def _before_message(self) -> None:
+        now = time.monotonic()
+        if self._first_message_at is None:
+            self._first_message_at = now
+            return
+        if ((self.max_seconds is not None and now - self._first_message_at >= self.max_seconds)
+                or (self.max_bytes is not None and self.writer.bytes_written >= self.max_bytes)):
+            self.writer.close()
+            self._open()
+            self._first_message_at = now
+
+    def add_batch(self, kind: int, seq0: int, samples: list) -> None:
+        self._before_message()
+        add = self.writer.add_state if kind == KIND_STATE else self.writer.add_truth
+        for i, sample in enumerate(samples):
+            add(sample, seq0 + i)
+
+    def add_event(self, event: tuple[int, str, str], t: float) -> None:
+        self._before_message()
+        self.writer.add_event(event, t)
+
+    def add_timing(self, message: dict, t: float) -> None:
+        self._before_message()
+        self.writer.add_json(self._timing, message, t)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class Recorder:
+    """Turns received zenoh samples into recording messages and keeps the counts."""
+
+    def __init__(self, recording: RotatingRecording, robot: str):
+        k = keys(robot)
+        self.recording = recording
+        self._batch_keys = {k["state"]: KIND_STATE, k["truth"]: KIND_TRUTH}
+        self._timing_key, self._event_key = k["timing"], k["event"]
+        self.counts = {KIND_STATE: SequenceCount(), KIND_TRUTH: SequenceCount()}
+        self.events = self.timing = self.ignored = self.bad = 0
+        self.last_t = 0.0             # the latest sample time: the stamp of messages without one
+        self.problems: list[str] = []
+
+    def take(self, sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            message = self._parse(key, sample.payload.to_bytes())
+        except (ValueError, KeyError, TypeError) as exc:
+            self.bad += 1
+            if len(self.problems) < 10:
+                self.problems.append(f"{key}: {exc}")
+            return
+        what, body, t = message
+        if what == "batch":
+            kind, seq0, samples = body
+            self.counts[kind].take(seq0, len(samples))
+            self.recording.add_batch(kind, seq0, samples)
+            if kind == KIND_STATE:
+                self.last_t = samples[-1][0]
+        elif what == "event":
+            self.recording.add_event(body, t)
+            self.events += 1
+        elif what == "timing":
+            self.recording.add_timing(body, t)
+            self.timing += 1
+        else:
+            self.ignored += 1         # e.g. cmd/estop, seen when routed through this session
+
+    def _parse(self, key: str, payload: bytes) -> tuple:
+        """-> (what, body, t); raises ValueError, KeyError or TypeError on a malformed message
+        (counted as bad, never written: a write error is an error)."""
+        if key in self._batch_keys:
+            kind, seq0, samples = decode_batch(payload)
+            if kind != self._batch_keys[key]:
+                raise ValueError(f"a batch of kind {kind}")
+            return ("batch", (kind, seq0, samples), None) if samples else ("empty", None, None)
+        if key == self._event_key:
+            event = json.loads(payload)
+            return "event", (int(event["k"]), str(event["kind"]), str(event["text"])), _time(event.get("t"), self.last_t)
+        if key == self._timing_key:
+            timing = json.loads(payload)
+            if not isinstance(timing, dict):
+                raise ValueError("not a JSON object")
+            return "timing", timing, _time(timing.get("t"), self.last_t)
+        return "other", None, None
+
+    def progress(self) -> str:
+        state, truth = self.counts[KIND_STATE], self.counts[KIND_TRUTH]
+        return (f"{self.recording.paths[-1].name}: state {state.samples} samples ({state.lost} lost), "
+                f"truth {truth.samples} ({truth.lost} lost), {self.events} events, {self.timing} timing")
+
+    def stats(self) -> dict:
+        return {"state": self.counts[KIND_STATE].summary(), "truth": self.counts[KIND_TRUTH].summary(),
+                "events": self.events, "timing": self.timing, "ignored": self.ignored, "bad": self.bad,
+                "problems": self.problems, "files": [str(p) for p in self.recording.paths]}
+
+
+def _time(value, default: float) -> float:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else default
+
+
+def record(out: Path, robot: str, *, connect: list[str] | None = None, zenoh_config: str | None = None,
+           max_bytes: float | None = None, max_seconds: float | None = None, quiet: bool = False,
+           log=None) -> dict:
+    """Record until SIGINT or SIGTERM; -> the stats (counts per topic, files, CPU time).
+
+    The first file is created before the session opens, so a bad --out fails at once; the
+    session's connect endpoints retry, so the publishers may start after the recorder."""
+    import zenoh
+    log = log or (lambda message: print(message, file=sys.stderr, flush=True))
+    stop: list[int] = []
+
+    def on_signal(signum, frame) -> None:
+        stop.append(signum)
+
+    conf = session_config("tools", zenoh_config, connect=connect)     # a bad config leaves no file
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    started, cpu0 = time.monotonic(), _cpu_seconds()
+    try:
+        recording = RotatingRecording(out, robot, {"process": "rtexo-telemetry record", "mode": "record",
+                                                   "connect": connect}, max_bytes, max_seconds)
+    except BaseException:
+        _restore(previous)
+        raise
+    recorder = Recorder(recording, robot)
+    session = None
+    try:
+        session = zenoh.open(conf)
+        subscriber = session.declare_subscriber(f"rtexo/{robot}/**", zenoh.handlers.FifoChannel(FIFO_CAPACITY))
+        receiver = subscriber.handler
+        if not quiet:
+            log(f"recording rtexo/{robot}/** to {out} (waiting for the publishers)")
+        next_progress = time.monotonic() + PROGRESS_S
+        received = 0
+        while not stop:
+            if not quiet and time.monotonic() >= next_progress:
+                log(recorder.progress())
+                next_progress = time.monotonic() + PROGRESS_S
+            sample = receiver.try_recv()
+            if sample is None:
+                time.sleep(IDLE_SLEEP_S)
+                continue
+            recorder.take(sample)
+            received += 1
+            if received == 1 and not quiet:
+                log(f"receiving on {sample.key_expr}")
+        # what zenoh has already handed over is part of the run; the closed, empty FIFO raises
+        subscriber.undeclare()
+        try:
+            while (sample := receiver.try_recv()) is not None:
+                recorder.take(sample)
+        except zenoh.ZError:
+            pass
+    finally:
+        try:
+            recording.close()
+        finally:
+            if session is not None:
+                try:
+                    session.close()
+                except Exception:
+                    pass
+            _restore(previous)
+    stats = recorder.stats()
+    wall, cpu = time.monotonic() - started, _cpu_seconds() - cpu0
+    stats.update({"seconds": round(wall, 3), "cpu_seconds": round(cpu, 3),
+                  "cpu_percent": round(100 * cpu / wall, 2) if wall > 0 else None,
+                  "signal": signal.Signals(stop[0]).name if stop else None})
+    return stats
+
+
+def _restore(handlers: dict) -> None:
+    for signum, handler in handlers.items():
+        signal.signal(signum, handler)
+
+
+def _cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def summary_line(stats: dict) -> str:
+    state, truth = stats["state"], stats["truth"]
+    files = stats["files"]
+    return (f"recorded state {state['samples']} samples, {state['lost']} lost; truth {truth['samples']} "
+            f"samples, {truth['lost']} lost; {stats['events']} events, {stats['timing']} timing; "
+            f"{len(files)} file{'s' if len(files) != 1 else ''} ({', '.join(files)}); "
+            f"CPU {stats['cpu_percent']} % over {stats['seconds']} s")
