@@ -300,7 +300,6 @@ def cmd_rehearse(args) -> int:
             raise UsageError(str(exc)) from None
     duration = args.duration if args.duration is not None else cfg.cycle.duration
     out = Path(args.out)
-    tty = sys.stderr.isatty()
 
     def progress(who: str, line: str) -> None:
         if args.quiet:

@@ -161,7 +161,7 @@ def _fig3(results: list[RunResult], cfg: Config, path: Path) -> Path:
                 zoom.plot(t[early], u[early], color=col, lw=0.8, ls=":",
                           label=f"{_label(r.controller)} u (unclamped)")
             peak = max(peak, float(np.max(np.abs(u[early]))) if early.any() else 0.0)
-        _limit_lines(ax, T[j], rf"$\pm T_i$")
+        _limit_lines(ax, T[j], r"$\pm T_i$")
         _mark_ends(ax, results, label=j == 0)
         _limit_lines(zoom, T[j], None)
         # the curves are clipped at +-1.3 T_i so that a controller that asks for several T_i at

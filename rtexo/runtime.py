@@ -137,6 +137,7 @@ class ControllerLoop:
         self.stats = LoopStats(capacity=10_000_000)
         self.rt = {"sched_fifo": False, "mlockall": False, "affinity": None}
         self.linger_cycles = max(1, int(round(cfg.safety.fault_linger_s / self.dt)))
+        self.per_window = int(round(1.0 / self.dt))
 
     # -- helpers ----------------------------------------------------------------------------
     def _ingest_all(self) -> int:
@@ -166,6 +167,34 @@ class ControllerLoop:
                 tx.send(can_id, data)
         self._drain_events()
 
+    def _after_cycle(self, sample, frames, n_in: int, period, late: float, compute: float) -> bool:
+        """Everything after the commands went out: telemetry (its cost is not in ``compute``),
+        statistics, events, stop and e-stop requests, the 1 s window. -> True when finished."""
+        node, stats = self.node, self.stats
+        if sample is not None:
+            if self.sink is not None:
+                self.sink(sample)
+            if sample[-2]:
+                stats.window.stale += 1
+                stats.stale += 1
+        stats.add(period, late, compute)
+        w = stats.window
+        w.frames_in += n_in
+        w.frames_out += len(frames) + 1
+        if node.events:
+            self._drain_events()
+        if node.finished:
+            return True
+        if self.stop is not None and self.stop():
+            node.request_stop()
+        if self.estop is not None:
+            why = self.estop()
+            if why is not None:
+                node.fault(f"e-stop: {why}")
+        if len(w.latency) >= self.per_window and self.on_window is not None:
+            self.on_window(stats.roll())
+        return False
+
     # -- the loops --------------------------------------------------------------------------
     def run(self) -> int:
         """-> exit code: 0 stopped gracefully, 1 fault."""
@@ -184,9 +213,7 @@ class ControllerLoop:
         node, tx, stats, dt = self.node, self.tx, self.stats, self.dt
         collect = self.cfg.timing.collect_window_s
         spin = self.cfg.timing.spin_s if self.rt["sched_fifo"] else 0.0
-        sink, stop, estop = self.sink, self.stop, self.estop
         clock = time.monotonic
-        per_window = int(round(1.0 / dt))
         t0 = clock() + 0.01
         k = 0
         last_sync = None
@@ -232,35 +259,14 @@ class ControllerLoop:
             for can_id, data in frames:
                 tx.send(can_id, data)
             c1 = clock()                      # compute: frames in -> commands on the bus
-            if sample is not None and sink is not None:
-                sink(sample)                  # telemetry after the commands; its cost is counted apart
-            stats.add(period, late, c1 - c0)
-            w = stats.window
-            w.frames_in += n_in
-            w.frames_out += len(frames) + 1
-            if sample is not None and sample[-2]:
-                w.stale += 1
-                stats.stale += 1
-            if node.events:
-                self._drain_events()
-            if node.finished:
+            if self._after_cycle(sample, frames, n_in, period, late, c1 - c0):
                 return k
-            if stop is not None and stop():
-                node.request_stop()
-            if estop is not None:
-                why = estop()
-                if why is not None:
-                    node.fault(f"e-stop: {why}")
-            if len(w.latency) >= per_window and self.on_window is not None:
-                self.on_window(stats.roll())
             k += 1
 
     def _run_lockstep(self) -> int:
-        node, tx, stats = self.node, self.tx, self.stats
+        node, tx = self.node, self.tx
         timeout = self.cfg.timing.lockstep_timeout_s
-        sink, stop, estop = self.sink, self.stop, self.estop
         clock = time.monotonic
-        per_window = int(round(1.0 / self.dt))
         emg_hb = protocol.HEARTBEAT_BASE + protocol.EMG_NODE
         k = 0
         operational = False          # after NMT start went out, bursts end with the EMG frame
@@ -296,23 +302,7 @@ class ControllerLoop:
                 tx.send(can_id, data)
                 if can_id == protocol.NMT_ID:
                     operational = True
-            if sample is not None and sink is not None:
-                sink(sample)
             c1 = clock()
-            stats.add(period, 0.0, c1 - c0)
-            w = stats.window
-            w.frames_in += n_in
-            w.frames_out += len(frames) + 1
-            if node.events:
-                self._drain_events()
-            if node.finished:
+            if self._after_cycle(sample, frames, n_in, period, 0.0, c1 - c0):
                 return k
-            if stop is not None and stop():
-                node.request_stop()
-            if estop is not None:
-                why = estop()
-                if why is not None:
-                    node.fault(f"e-stop: {why}")
-            if len(w.latency) >= per_window and self.on_window is not None:
-                self.on_window(stats.roll())
             k += 1
