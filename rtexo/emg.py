@@ -130,19 +130,32 @@ class TorqueModel:
 
 
 # channel status codes, shared with the EMG frame's status byte
-OK, FLAT, CLIPPING, OFFSET, LOST = 0, 1, 2, 3, 4
-STATUS_NAMES = {OK: "ok", FLAT: "flat", CLIPPING: "clipping", OFFSET: "offset", LOST: "lost"}
+OK, FLAT, CLIPPING, OFFSET, LOST, HUM, LEAD_OFF = 0, 1, 2, 3, 4, 5, 6
+STATUS_NAMES = {OK: "ok", FLAT: "flat", CLIPPING: "clipping", OFFSET: "offset", LOST: "lost", HUM: "hum",
+                LEAD_OFF: "lead-off"}
+# Mains hum: a window is "hum" when the mains line carries more than this fraction of the
+# high-passed power. Rectified hum reads as muscle activity (0.05 mV of 50 Hz on a relaxed biceps
+# is +1.3 Nm of tau_e); EMG alone puts 3 % on average and at most 20 % of its power in the 4 Hz
+# around 50 Hz (synthetic and real biceps, 250-sample windows), so 0.6 leaves a wide margin.
+MAINS_HZ = 50.0
+HUM_FRACTION = 0.6
 
 
 class QualityMonitor:
     """Per-channel signal quality over tumbling windows: flat line / lead-off (high-passed RMS too
-    small), clipping (too many samples at the rail), DC offset (|mean| of the raw signal too big).
+    small), clipping (too many samples at the rail), DC offset (|mean| of the raw signal too big),
+    mains hum (the 50 Hz line, from a Goertzel recurrence on the high-passed signal, holds more than
+    HUM_FRACTION of its power; with 250 samples at 1 kHz the window is 12.5 periods and the 50 Hz
+    estimate has no leakage).
 
     The verdict of a window holds until the next window ends, so detection takes at most two
-    windows; O(1) work per sample and no drift (sums restart every window).
+    windows; clipping is flagged as soon as the window's clipped samples pass the limit (a railed
+    channel reads as full activation, so it must not wait for the window to end). O(1) work per
+    sample and no drift (sums restart every window).
     """
 
-    __slots__ = ("cfg", "n", "count", "sum_raw", "sum_sq_hp", "clipped", "status")
+    __slots__ = ("cfg", "n", "count", "sum_raw", "sum_sq_hp", "clipped", "clip_limit", "status",
+                 "g1", "g2", "g_coef")
 
     def __init__(self, cfg: Quality, sample_rate: float):
         self.cfg = cfg
@@ -150,26 +163,39 @@ class QualityMonitor:
         self.count = 0
         self.sum_raw = self.sum_sq_hp = 0.0
         self.clipped = 0
+        self.clip_limit = cfg.clip_fraction * self.n
         self.status = OK
+        self.g1 = self.g2 = 0.0
+        self.g_coef = 2.0 * math.cos(2.0 * math.pi * MAINS_HZ / sample_rate)
 
     def step(self, raw: float, hp: float) -> int:
         self.count += 1
         self.sum_raw += raw
         self.sum_sq_hp += hp * hp
+        g0 = hp + self.g_coef * self.g1 - self.g2
+        self.g2 = self.g1
+        self.g1 = g0
         if raw >= self.cfg.clip_mV or raw <= -self.cfg.clip_mV:
             self.clipped += 1
+            if self.clipped > self.clip_limit:
+                self.status = CLIPPING
         if self.count >= self.n:
             n = self.count
+            g1, g2 = self.g1, self.g2
+            mains = 2.0 * (g1 * g1 + g2 * g2 - self.g_coef * g1 * g2) / (n * n)   # power of the 50 Hz line
             if self.clipped > self.cfg.clip_fraction * n:
                 self.status = CLIPPING
             elif abs(self.sum_raw / n) > self.cfg.offset_mV:
                 self.status = OFFSET
+            elif mains > HUM_FRACTION * self.sum_sq_hp / n:
+                self.status = HUM
             elif math.sqrt(self.sum_sq_hp / n) < self.cfg.flat_rms_mV:
                 self.status = FLAT
             else:
                 self.status = OK
             self.count = self.clipped = 0
             self.sum_raw = self.sum_sq_hp = 0.0
+            self.g1 = self.g2 = 0.0
         return self.status
 
 
@@ -203,8 +229,13 @@ class EmgPipeline:
         self._folded = folded
         self._channels = list(zip(self.envelopes, self.monitors, self.inv_mvc, folded))
 
-    def step(self, raw) -> tuple[float, float]:
-        """One sample per muscle -> (tau_e1, tau_e2) per (11)-(12); updates e, status, ok."""
+    def step(self, raw, lead_off: int = 0) -> tuple[float, float]:
+        """One sample per muscle -> (tau_e1, tau_e2) per (11)-(12); updates e, status, ok.
+        ``lead_off``: the amplifier's lead-off bits (bit j: channel j), from the EMG frame.
+
+        A channel that is not OK has its envelope's low-pass restarted every sample, so when it
+        recovers its amplitude rises from 0 rather than releasing what the fault left in the
+        filter (a clipped second leaves the envelope at the rail for half a second)."""
         e, status = self.e, self.status
         u0 = u1 = 0.0
         bad0 = bad1 = False
@@ -212,6 +243,10 @@ class EmgPipeline:
         for j, (x, (env, mon, inv, (k_A, c1, c0, joint))) in enumerate(zip(raw, self._channels)):
             a_emg = env.step(x)
             st = mon.step(x, env.last_hp)
+            if lead_off and lead_off >> j & 1:
+                st = LEAD_OFF
+            if st:
+                env.lp.reset()
             status[j] = st
             ej = a_emg * inv
             ej = 0.0 if ej < 0.0 else (1.0 if ej > 1.0 else ej)

@@ -79,6 +79,7 @@ class ControllerNode:
         self.events: deque = deque(maxlen=1000)      # (k, kind, text), drained by the runtime
         self.fault_reason: str | None = None
         self.k = -1
+        self.gap = 1
         self.k_state = 0                              # cycle the current state began
         self.run_k0: int | None = None                # cycle RUNNING began (t = 0)
         self.stop_requested = False
@@ -89,6 +90,7 @@ class ControllerNode:
         self.last_fresh = [None, None]
         self.drive_state = [DriveState.NOT_READY_TO_SWITCH_ON] * 2
         self.emg_raw = (0.0, 0.0)
+        self.emg_lead_off = 0                         # the EMG frame's lead-off bits (bit j: channel j)
         self.emg_counter: int | None = None
         self.emg_last_fresh: int | None = None
         self.emg_degraded = False
@@ -135,6 +137,7 @@ class ControllerNode:
                 self.frames_bad += 1
                 return
             self.emg_raw = (decoded[0], decoded[1])
+            self.emg_lead_off = decoded[2] & 0x03
             self.emg_counter = decoded[3]
             return
         slot = self._status_slot.get(can_id)
@@ -196,6 +199,9 @@ class ControllerNode:
     def cycle(self, k: int):
         """Cycle k (after SYNC(k) was sent and its frames collected).
         -> (frames to send, state sample tuple or None before RUNNING began)."""
+        # cycles since the previous one: more than 1 when the loop owner skipped cycles after a
+        # stall of this process (the runtime never bursts to catch up)
+        self.gap = k - self.k
         self.k = k
         counter = k & 0xFF
         if self.hb_rx:
@@ -224,7 +230,7 @@ class ControllerNode:
         emg = self.emg
         if emg_fresh:
             self.emg_last_fresh = k
-            tau_e = emg.step(self.emg_raw[: self.n_emg])
+            tau_e = emg.step(self.emg_raw[: self.n_emg], self.emg_lead_off)
             tau_e = (tau_e[0] if emg.joint_ok(0) else 0.0, tau_e[1] if emg.joint_ok(1) else 0.0)
             if self.emg_degraded and emg.joint_ok(0) and emg.joint_ok(1):
                 self.emg_degraded = False
@@ -339,6 +345,13 @@ class ControllerNode:
             elif k - self.k_state > self.connect_cycles:
                 missing = [n for n in NODES if n not in self.hb_seen]
                 self.fault(f"nodes {missing} never sent a heartbeat" if missing else "no cyclic frames from the nodes")
+            return
+        # a stall of this process as long as the stale limit: while it lasted nothing supervised
+        # the drives, which held the last command; the frames after it are fresh, so the stale
+        # check below cannot see it. At the limit itself (">="), so that a stall of exactly the
+        # stale limit, which is also the drives' command timeout, has one outcome, not a race.
+        if self.gap >= self.stale_cycles:
+            self.fault(f"controller loop stalled for {self.gap} cycles (stale limit {self.stale_cycles})")
             return
         # heartbeat consumer (ENABLING onward)
         for n in NODES:

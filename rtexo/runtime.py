@@ -138,6 +138,7 @@ class ControllerLoop:
         self.rt = {"sched_fifo": False, "mlockall": False, "affinity": None}
         self.linger_cycles = max(1, int(round(cfg.safety.fault_linger_s / self.dt)))
         self.per_window = int(round(1.0 / self.dt))
+        self.fault_at: float | None = None    # monotonic time the loop saw the node enter FAULT
 
     # -- helpers ----------------------------------------------------------------------------
     def _ingest_all(self) -> int:
@@ -184,6 +185,8 @@ class ControllerLoop:
         if node.events:
             self._drain_events()
         if node.finished:
+            if node.state == State.FAULT and self.fault_at is None:
+                self.fault_at = time.monotonic()
             return True
         if self.stop is not None and self.stop():
             node.request_stop()
@@ -191,8 +194,11 @@ class ControllerLoop:
             why = self.estop()
             if why is not None:
                 node.fault(f"e-stop: {why}")
-        if len(w.latency) >= self.per_window and self.on_window is not None:
-            self.on_window(stats.roll())
+        if len(w.latency) >= self.per_window:
+            summary = stats.roll()
+            if self.on_window is not None:
+                self.on_window(summary)
+            gc.collect(0)
         return False
 
     # -- the loops --------------------------------------------------------------------------
@@ -200,11 +206,16 @@ class ControllerLoop:
         """-> exit code: 0 stopped gracefully, 1 fault."""
         if self.mode == "realtime":
             self.rt = configure_realtime(self.cfg, self.log)
+        # start-up objects move to the permanent generation; the loop creates no reference
+        # cycles, so the automatic collector is off while it runs and a young-generation pass is
+        # made once a second in the slack after a cycle (a safety net that costs microseconds)
         gc.collect()
         gc.freeze()
+        gc.disable()
         try:
             k = self._run_realtime() if self.mode == "realtime" else self._run_lockstep()
         finally:
+            gc.enable()
             gc.unfreeze()
         self._finish(k)
         return 0 if self.node.state == State.STOPPED else 1

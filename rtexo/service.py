@@ -107,17 +107,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
             second(sample)
     else:
         sink = sinks[0] if sinks else None
-    estop_seen = {}
-
-    def estop():
-        if tele is None or tele.estop_at is None:
-            return None
-        if not estop_seen:
-            estop_seen["reaction_s"] = time.monotonic() - tele.estop_at
-        return tele.estop_from or "from the network"
-
     loop = ControllerLoop(cfg, node, transport, mode, sink=sink, on_window=on_window, on_event=on_event,
-                          stop=lambda: stop["now"], log=log, estop=estop if tele else None)
+                          stop=lambda: stop["now"], log=log, estop=tele.poll_estop if tele else None)
     log(f"{controller} on {interface}:{channel}, {mode}, "
         + (f"{duration:g} s" if duration is not None else "until stopped"))
     wall0, cpu0 = time.monotonic(), time.process_time()
@@ -141,7 +132,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
                     "send_errors": transport.send_errors, "realtime": loop.rt, "run_k0": node.run_k0,
                     "publish": tele.put_stats() if tele else None,
                     "cpu_percent": round(100.0 * cpu / wall, 2) if wall > 0 else None,
-                    "estop_reaction_ms": round(1e3 * estop_seen["reaction_s"], 3) if estop_seen else None,
+                    "estop_at": tele.estop_at if tele else None,
+                    "fault_at": loop.fault_at,
                     "windows": windows})
     if tele is not None:
         try:

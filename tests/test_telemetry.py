@@ -95,6 +95,7 @@ def test_state_is_published_every_cycle_and_estop_faults_within_5ms(tmp_path):
         session.put("rtexo/paper2dof/cmd/torque", b"200")
         time.sleep(0.5)
         assert ctrl.poll() is None, "a non-e-stop command must not change anything"
+        put_at = time.monotonic()            # CLOCK_MONOTONIC is one clock for every process here
         session.put(keys["estop"], b"test e-stop")
         code = ctrl.wait(timeout=10)
     finally:
@@ -105,7 +106,11 @@ def test_state_is_published_every_cycle_and_estop_faults_within_5ms(tmp_path):
     assert code == 1
     stats = json.loads((tmp_path / "loop.json").read_text())
     assert "e-stop" in stats["fault"] and "test e-stop" in stats["fault"]
-    assert stats["estop_reaction_ms"] is not None and stats["estop_reaction_ms"] <= 5.0
+    # FAULT within 5 ms of receipt: here measured from the put in this process, so it includes
+    # the zenoh hop; the loop polls the e-stop subscriber every cycle
+    assert stats["estop_at"] is not None and stats["fault_at"] is not None
+    assert 0 <= stats["fault_at"] - stats["estop_at"] <= 0.005
+    assert stats["fault_at"] - put_at <= 0.005 + 0.002
     seqs = got["seqs"]
     assert len(seqs) > 2000 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))     # no gap
     assert got["truth"] > 2000 and got["timing"] >= 2
