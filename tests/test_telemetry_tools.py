@@ -341,7 +341,7 @@ def test_estop_reaches_the_controller_and_fails_without_one(robot):
                             timeout=20)
     assert result.returncode == 0, result.stderr
     deadline = time.monotonic() + 2.0
-    while robot.telemetry.estop_at is None and time.monotonic() < deadline:
+    while robot.telemetry.poll_estop() is None and time.monotonic() < deadline:   # as the loop polls it
         time.sleep(0.01)
     assert robot.telemetry.estop_at is not None and robot.telemetry.estop_from == "wearer asked"
 
