@@ -383,6 +383,8 @@ def test_every_shipped_zenoh_config_is_loopback_only_and_never_scouts():
         conf = session_config("tools", str(path))
         get = lambda key: json.loads(conf.get_json(key))          # noqa: E731
         assert get("scouting/multicast/enabled") is False and get("scouting/gossip/enabled") is False, path
+        if path.name.startswith("zenoh-multihost-"):
+            continue        # documented multi-host examples (docs/deployment.md): not a default
         for endpoint in get("listen/endpoints") + get("connect/endpoints"):
             assert endpoint.startswith("tcp/127.0.0.1:"), (path, endpoint)
     for role in ("controller", "plant"):
