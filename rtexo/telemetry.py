@@ -107,6 +107,10 @@ def check_config(conf, source: str = "zenoh config") -> None:
     for ep in _get(conf, "listen/endpoints") or []:
         if isinstance(ep, str) and ep.startswith("udp/"):
             raise TelemetryConfigError(f"{source}: listen endpoint {ep}: UDP endpoints are refused, use tcp/")
+        host = ep.split("/", 1)[-1].rsplit(":", 1)[0] if isinstance(ep, str) else ""
+        if host in ("0.0.0.0", "[::]", "::", ""):
+            raise TelemetryConfigError(f"{source}: listen endpoint {ep}: listening on every interface is refused; "
+                                       "name the one address to listen on (docs/deployment.md)")
 
 
 def open_session(role: str, path: str | None = None, listen: list[str] | None = None,

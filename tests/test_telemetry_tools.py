@@ -336,14 +336,32 @@ def test_tail_refuses_unknown_fields_with_the_valid_ones(capsys):
 
 
 def test_estop_reaches_the_controller_and_fails_without_one(robot):
+    """estop exits 0 only when the controller confirms the FAULT; a fake controller that polls
+    the e-stop like the loop and answers with its fault event, then one that stays silent."""
+    def controller(answer: bool):
+        deadline = time.monotonic() + 10.0
+        while robot.telemetry.poll_estop() is None and time.monotonic() < deadline:   # as the loop polls it
+            time.sleep(0.001)
+        if answer and robot.telemetry.estop_at is not None:
+            robot.telemetry.event(1, "fault", f"RUNNING -> FAULT: e-stop: {robot.telemetry.estop_from}", 0.0)
+
+    fake = threading.Thread(target=controller, args=(True,), daemon=True)
+    fake.start()
     result = subprocess.run([*TOOL, "estop", "--reason", "wearer asked", "--connect",
                              f"tcp/127.0.0.1:{robot.ports[0]}"], cwd=REPO, capture_output=True, text=True,
                             timeout=20)
+    fake.join(timeout=5)
     assert result.returncode == 0, result.stderr
-    deadline = time.monotonic() + 2.0
-    while robot.telemetry.poll_estop() is None and time.monotonic() < deadline:   # as the loop polls it
-        time.sleep(0.01)
+    assert "confirmed" in result.stderr
     assert robot.telemetry.estop_at is not None and robot.telemetry.estop_from == "wearer asked"
+
+    silent = FakeRobot()          # subscribed, but it never confirms (e.g. access control dropped it)
+    try:
+        result = subprocess.run([*TOOL, "estop", "--timeout", "1", "--connect", f"tcp/127.0.0.1:{silent.ports[0]}"],
+                                cwd=REPO, capture_output=True, text=True, timeout=20)
+    finally:
+        silent.close()
+    assert result.returncode == 1 and "did not confirm" in result.stderr and "OTHER MEANS" in result.stderr
 
     started = time.monotonic()
     result = subprocess.run([*TOOL, "estop", "--timeout", "1", "--connect", f"tcp/127.0.0.1:{free_port()}"],

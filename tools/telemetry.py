@@ -185,12 +185,18 @@ def cmd_tail(args) -> int:
 
 
 def cmd_estop(args) -> int:
+    """Send one e-stop and wait for the controller to confirm it (its FAULT event): an e-stop
+    that a peer's access control dropped, or that reached no controller, must not look sent."""
+    import json as _json
+
     import zenoh
     from rtexo.telemetry import keys, open_session
-    key = keys(args.robot)["estop"]
+    k = keys(args.robot)
+    key = k["estop"]
     reason = args.reason if args.reason is not None else f"rtexo-telemetry estop (pid {os.getpid()})"
     session = open_session("tools", args.zenoh, connect=args.connect)
     try:
+        events = session.declare_subscriber(k["event"])
         publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                               priority=zenoh.Priority.REAL_TIME, express=True)
         # a put before the controller's subscriber is known here would go nowhere
@@ -201,10 +207,30 @@ def cmd_estop(args) -> int:
                 return EXIT_FAILURE
             time.sleep(0.01)
         publisher.put(reason.encode("utf-8"))
+        sent = time.monotonic()
+        confirm_until = sent + args.timeout
+        while time.monotonic() < confirm_until:
+            sample = events.try_recv()
+            if sample is None:
+                time.sleep(0.005)
+                continue
+            try:
+                event = _json.loads(bytes(sample.payload.to_bytes()))
+            except ValueError:
+                continue
+            text = str(event.get("text", ""))
+            if event.get("kind") == "fault":
+                latency = 1e3 * (time.monotonic() - sent)
+                if "e-stop" in text:
+                    _note(f"e-stop confirmed by the controller in {latency:.1f} ms: {text}")
+                else:
+                    _note(f"the controller is in FAULT already ({text}); e-stop sent on {key}")
+                return EXIT_OK
+        _error(f"e-stop sent on {key} but the controller did not confirm a FAULT within {args.timeout:g} s "
+               "(dropped by access control, or the controller is not running): STOP IT BY OTHER MEANS")
+        return EXIT_FAILURE
     finally:
-        session.close()                 # closing flushes what is queued onto the link
-    _note(f"e-stop sent on {key}: {reason}")
-    return EXIT_OK
+        session.close()
 
 
 def _check_writable(path: str, option: str) -> None:
@@ -324,8 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("estop", help="e-stop the controller over zenoh",
                        description="Publish one e-stop on rtexo/<robot>/cmd/estop once the controller's "
-                                   "subscriber is seen, then exit 0; exit 1 if no controller appears "
-                                   "within --timeout.")
+                                   "subscriber is seen, and wait for the controller's FAULT event: exit 0 "
+                                   "when it confirms, 1 when no controller appears or none confirms within "
+                                   "--timeout (then stop the robot by other means).")
     p.add_argument("--reason", metavar="TEXT", help="the reason, shown in the controller's fault event")
     p.add_argument("--timeout", type=_positive, default=5.0, metavar="S",
                    help="how long to wait for the controller (default 5)")
