@@ -85,6 +85,13 @@ def test_lockstep_rehearsal_is_bit_identical_to_simulate(tmp_path):
     b = _export(tmp_path / "sim" / "run.mcap", tmp_path / "b.csv")
     assert a.count(b"\n") == 5000 + 200 + 1 + 1          # RUNNING, the 0.2 s hold, STOPPED, header
     assert a == b
+    # the paper's figures regenerate from the rehearsal's recording alone
+    plot = subprocess.run([PY, "-m", "tools.telemetry", "plot", str(tmp_path / "rehearse" / "run.mcap"),
+                           "--out", str(tmp_path / "plots")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert plot.returncode == 0, plot.stderr
+    for n in ("fig1_muscle_torque", "fig2_errors", "fig3_torques", "fig4_impedance"):
+        png = (tmp_path / "plots" / f"{n}.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
 def test_realtime_rehearsal_runs_at_1khz_with_fresh_feedback(tmp_path):
