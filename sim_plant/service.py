@@ -55,8 +55,11 @@ class PlantService:
         clock = time.monotonic
         last_sync = None
         free_from = None          # wall time the free-running clock counts from
+        advance_by = None         # after an answer: integrate once the commands are in, or by then
+        cmds_in = set()
+        cmd_ids = protocol.CMD_IDS
         while self.stop is None or not self.stop():
-            tx.wait(0.002)
+            tx.wait(0.002 if advance_by is None else max(0.0, advance_by - clock()))
             for can_id, data in tx.poll():
                 self.frames_in += 1
                 if can_id == protocol.SYNC_ID:
@@ -64,9 +67,15 @@ class PlantService:
                     if counter is None:
                         self.bad_syncs += 1
                         continue
+                    if advance_by is not None:
+                        plant.advance()
+                        advance_by = None
                     frames, truth = plant.on_sync(counter)
                     self._send(frames)
-                    plant.advance()
+                    # the arm is integrated over [k, k+1] after this cycle's commands came in (they
+                    # apply from SYNC(k+1) and do not change it), so integrating never delays them
+                    advance_by = clock() + 0.0007
+                    cmds_in.clear()
                     self.syncs += 1
                     last_sync = clock()
                     free_from = None
@@ -76,12 +85,19 @@ class PlantService:
                         self._report_drives()
                 else:
                     plant.on_frame(can_id, data)
-                    if can_id == protocol.CMD_IDS[0] and plant.k is not None and plant.k != self._cmd_seen \
-                            and len(data) == 5 and data[4] == plant.counter:
-                        self._cmd_seen = plant.k
-                        if len(self.cmd_t) < 10_000_000:
-                            self.cmd_k.append(plant.k)
-                            self.cmd_t.append(clock())
+                    if can_id in cmd_ids and len(data) == 5 and data[4] == plant.counter and plant.k is not None:
+                        if can_id == cmd_ids[0] and plant.k != self._cmd_seen:
+                            self._cmd_seen = plant.k
+                            if len(self.cmd_t) < 10_000_000:
+                                self.cmd_k.append(plant.k)
+                                self.cmd_t.append(clock())
+                        cmds_in.add(can_id)
+                        if advance_by is not None and len(cmds_in) == len(cmd_ids):
+                            plant.advance()
+                            advance_by = None
+            if advance_by is not None and clock() >= advance_by:
+                plant.advance()
+                advance_by = None
             if last_sync is None:
                 continue
             now = clock()
