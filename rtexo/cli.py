@@ -273,7 +273,7 @@ def _duration(value: float | None) -> None:
 
 def cmd_run(args) -> int:
     from rtexo.buses import BusSpecError
-    from rtexo.service import TelemetryUnavailable, run_controller
+    from rtexo.service import RecordPathError, TelemetryUnavailable, run_controller
     from rtexo.telemetry import TelemetryConfigError
     cfg = load_config(args.config)
     _duration(args.duration)
@@ -282,7 +282,7 @@ def cmd_run(args) -> int:
                               duration=args.duration, record=args.record, stats_path=args.stats, quiet=args.quiet,
                               telemetry=not args.no_telemetry, zenoh_config=args.zenoh, zenoh_listen=args.zenoh_listen,
                               wait_subscriber_s=args.wait_subscriber)
-    except (BusSpecError, TelemetryConfigError, TelemetryUnavailable) as exc:
+    except (BusSpecError, TelemetryConfigError, TelemetryUnavailable, RecordPathError) as exc:
         raise UsageError(str(exc)) from None
 
 

@@ -65,7 +65,7 @@ class RobotProperties:
     mu_m: float = _f(gt=0)
     mu_M: float = _f(gt=0)
     mu_Mi: Pair = _f(ge=0)
-    k_c: float = _f(ge=0)
+    k_c: float = _f(gt=0)          # Assumption 3 divides by it
     k_ci: Pair = _f(ge=0)
     f_m: float = _f(gt=0)
     f_M: float = _f(gt=0)
@@ -304,6 +304,8 @@ def load_config(path: str | Path | None = None) -> Config:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc)
         raise ConfigError(source, "", f"valid YAML ({problem}{where})") from None
+    except ValueError as exc:       # e.g. an integer beyond Python's digit limit
+        raise ConfigError(source, "", f"valid YAML ({exc})") from None
     return config_from_dict(raw, source)
 
 
@@ -387,7 +389,10 @@ def _convert(tp: Any, value: Any, source: str, path: str, md: typing.Mapping) ->
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(source, path, "a number" + _range_text(md), value)
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(source, path, "a finite number" + _range_text(md), value) from None
         if not math.isfinite(value):
             raise ConfigError(source, path, "a finite number", value)
         _check_range(value, source, path, md)

@@ -149,13 +149,14 @@ class QualityMonitor:
     estimate has no leakage).
 
     The verdict of a window holds until the next window ends, so detection takes at most two
-    windows; clipping is flagged as soon as the window's clipped samples pass the limit (a railed
-    channel reads as full activation, so it must not wait for the window to end). O(1) work per
-    sample and no drift (sums restart every window).
+    windows. Clipping and offset are flagged as soon as the window so far already holds more
+    clipped samples, or a larger sum, than a whole window may: a railed channel reads as full
+    activation and an offset's step rings through the high-pass as a burst, so they must not wait
+    for the window to end. O(1) work per sample and no drift (sums restart every window).
     """
 
-    __slots__ = ("cfg", "n", "count", "sum_raw", "sum_sq_hp", "clipped", "clip_limit", "status",
-                 "g1", "g2", "g_coef")
+    __slots__ = ("cfg", "n", "count", "sum_raw", "sum_sq_hp", "clipped", "clip_limit", "offset_limit",
+                 "status", "g1", "g2", "g_coef")
 
     def __init__(self, cfg: Quality, sample_rate: float):
         self.cfg = cfg
@@ -164,6 +165,7 @@ class QualityMonitor:
         self.sum_raw = self.sum_sq_hp = 0.0
         self.clipped = 0
         self.clip_limit = cfg.clip_fraction * self.n
+        self.offset_limit = cfg.offset_mV * self.n
         self.status = OK
         self.g1 = self.g2 = 0.0
         self.g_coef = 2.0 * math.cos(2.0 * math.pi * MAINS_HZ / sample_rate)
@@ -172,6 +174,8 @@ class QualityMonitor:
         self.count += 1
         self.sum_raw += raw
         self.sum_sq_hp += hp * hp
+        if (self.sum_raw > self.offset_limit or self.sum_raw < -self.offset_limit) and self.clipped <= self.clip_limit:
+            self.status = OFFSET          # (a railed channel sums up too: clipping comes first, as below)
         g0 = hp + self.g_coef * self.g1 - self.g2
         self.g2 = self.g1
         self.g1 = g0

@@ -39,6 +39,22 @@ class State(IntEnum):
     FAULT = 6
 
 
+# a decoded state on its frame's raw rail (int32 position, int24 velocity): a non-finite reading
+# (the negative rail is one raw step further out: |x| >= the positive rail catches both)
+_P_MAX = ((1 << 31) - 1) * protocol.POSITION_SCALE
+_V_MAX = ((1 << 23) - 1) * protocol.VELOCITY_SCALE
+
+
+def max_acceleration(cfg: Config) -> float:
+    """A bound on ||q''|| (rad/s^2) from the model's properties (Sect. 4.1): M q'' = tau - tau_e -
+    C q' - F q' - g with ||M^-1|| <= 1 / mu_m, |tau_i| <= T_i, |tau_e,i| <= M_e,i, ||C|| <= k_c ||q'||,
+    friction <= f_M ||q'||, |g_i| <= B_g,i, at the velocity limits (beyond them the node faults)."""
+    p = cfg.robot.properties
+    norm = lambda xs: math.sqrt(sum(x * x for x in xs))  # noqa: E731
+    v = norm(cfg.robot.velocity_limits)
+    return (norm(cfg.robot.torque_limits) + norm(cfg.emg.M_e) + norm(p.B_gi) + p.k_c * v * v + p.f_M * v) / p.mu_m
+
+
 # plain ints for the hot path (enum attribute lookups cost more than the arithmetic around them)
 _RUNNING, _STOPPING, _STOPPED, _FAULT = int(State.RUNNING), int(State.STOPPING), int(State.STOPPED), int(State.FAULT)
 _OP_ENABLED = DriveState.OPERATION_ENABLED
@@ -98,15 +114,17 @@ class ControllerNode:
         self.hb_rx: dict[int, int] = {}               # node -> heartbeats received since last cycle
         self.tau_e = (0.0, 0.0)
         self.frames_in = self.frames_bad = self.frames_unknown = 0
+        self.frames_late = 0                          # answers to an earlier SYNC after this one's
+        self._expected = 0                            # the counter of the SYNC just sent
         self.stale_inputs = 0
         self.emcy_count = 0
         self._state_slot = {cid: i for i, cid in enumerate(protocol.STATE_IDS)}
         self._status_slot = {cid: i for i, cid in enumerate(protocol.STATUS_IDS)}
         self._hb_ids = {protocol.HEARTBEAT_BASE + n: n for n in NODES}
         self._emcy_ids = {protocol.EMCY_BASE + n: n for n in NODES}
-        self._nmt_sent = False
         self._frozen = None
         self._max_step = tuple(2.0 * v * dt for v in self.vel_lim)
+        self._max_dv = (max_acceleration(cfg) * dt,) * 2
         # EMG amplitudes and status as two-element views whatever the number of muscles
         self._emg_e = self.emg.e if self.n_emg == 2 else _Pad(self.emg.e, 0.0)
         self._emg_st = self.emg.status if self.n_emg == 2 else _Pad(self.emg.status, 0)
@@ -122,11 +140,24 @@ class ControllerNode:
                 self.frames_bad += 1
                 return
             p, v, c = decoded
+            if abs(p) >= _P_MAX or abs(v) >= _V_MAX:
+                # a value on the frame's rail is how an encoder reports a non-finite reading
+                # (rtexo/protocol.py saturates infinities there): NaN/Inf anywhere -> FAULT
+                self.frames_bad += 1
+                self.fault(f"drive {slot + 1} reports a non-finite state (position {p:.7g} rad, "
+                           f"velocity {v:.7g} rad/s: the frame's rail)")
+                return
+            if c != self._expected and self.state_counter[slot] == self._expected:
+                self.frames_late += 1          # late: never replaces this cycle's fresh frame
+                return
             lf = self.last_fresh[slot]
             if lf is not None:
-                # plausibility: no joint moves faster than twice its velocity limit between frames
-                reach = self._max_step[slot] * (self.k + 2 - lf) + 1e-3
-                if abs(p - self.position[slot]) > reach:
+                # plausibility: no joint moves faster than twice its velocity limit between frames,
+                # nor changes its velocity faster than the model allows (a flipped bit in the
+                # velocity would otherwise trip the velocity limit or jolt the law for a cycle)
+                cycles = self.k + 2 - lf
+                if abs(p - self.position[slot]) > self._max_step[slot] * cycles + 1e-3 or \
+                        abs(v - self.velocity[slot]) > self._max_dv[slot] * cycles + 1e-2:
                     self.frames_bad += 1
                     return
             self.position[slot], self.velocity[slot], self.state_counter[slot] = p, v, c
@@ -135,6 +166,9 @@ class ControllerNode:
             decoded = protocol.decode_emg(data)
             if decoded is None:
                 self.frames_bad += 1
+                return
+            if decoded[3] != self._expected and self.emg_counter == self._expected:
+                self.frames_late += 1
                 return
             self.emg_raw = (decoded[0], decoded[1])
             self.emg_lead_off = decoded[2] & 0x03
@@ -187,6 +221,8 @@ class ControllerNode:
         return self.state in (State.STOPPED, State.FAULT)
 
     def sync_frame(self, k: int):
+        """SYNC(k), which the runtime sends before it hands over the frames that answer it."""
+        self._expected = k & 0xFF
         return protocol.SYNC_ID, protocol.encode_sync(k)
 
     def _enter(self, state: State, why: str = "") -> None:
@@ -204,6 +240,7 @@ class ControllerNode:
         self.gap = k - self.k
         self.k = k
         counter = k & 0xFF
+        self._expected = (counter + 1) & 0xFF        # until sync_frame says which SYNC went out
         if self.hb_rx:
             for node in self.hb_rx:
                 self.hb_seen[node] = k
@@ -246,15 +283,17 @@ class ControllerNode:
             if self.emg_degraded:
                 self.tau_e = (0.0, 0.0)
             tau_e = self.tau_e
+        state = self.state             # a bad channel faults here when configured so: act on it now
 
         frames = []
         if k % self.hb_period_cycles == 0:
             frames.append((protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE,
                            protocol.encode_heartbeat(cia402.HB_OPERATIONAL)))
         if state < State.ENABLING:
-            if self._nmt_sent is False and state == State.CONNECTING:
+            # NMT start, again every heartbeat period while connecting: a node that boots after
+            # the first one (started after the controller, or power-cycled) would never start
+            if state == State.CONNECTING and (k - self.k_state) % self.hb_period_cycles == 0:
                 frames.append((protocol.NMT_ID, protocol.encode_nmt(cia402.NMT_START, 0)))
-                self._nmt_sent = True
             self._commands(frames, 0.0, 0.0, cia402.CW_DISABLE_VOLTAGE, counter)
             return frames, None
         if state == State.ENABLING:
@@ -353,12 +392,16 @@ class ControllerNode:
         if self.gap >= self.stale_cycles:
             self.fault(f"controller loop stalled for {self.gap} cycles (stale limit {self.stale_cycles})")
             return
-        # heartbeat consumer (ENABLING onward)
+        # heartbeat consumer (ENABLING onward). A node whose cyclic frames arrive is alive
+        # whatever became of its heartbeats: on a lossy bus (10 % of frames lost, two heartbeats
+        # in a row go missing 1 % of the time) only the nodes that really fell silent fault.
         for n in NODES:
             seen = self.hb_seen.get(n)
             if seen is not None and k - seen > self.hb_timeout_cycles:
-                self.fault(f"heartbeat of node {n} lost for {k - seen} cycles")
-                return
+                pdo = self.emg_last_fresh if n == protocol.EMG_NODE else self.last_fresh[n - 1]
+                if pdo is None or k - pdo > self.hb_timeout_cycles:
+                    self.fault(f"heartbeat of node {n} lost for {k - seen} cycles")
+                    return
         for i in (0, 1):
             lf = self.last_fresh[i]
             if lf is None or k - lf > self.stale_cycles:

@@ -8,6 +8,7 @@ it command zero torque and quick stop, then exit 1.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import time
@@ -21,6 +22,10 @@ from rtexo.transport import Transport
 
 
 class TelemetryUnavailable(RuntimeError):
+    pass
+
+
+class RecordPathError(ValueError):
     pass
 
 
@@ -45,6 +50,10 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
             print(f"rtexo [{time.monotonic() - t0:8.3f} s] {msg}", file=sys.stderr, flush=True)
 
     node = ControllerNode(cfg, controller, mvc, duration=duration)
+    if record:                                            # an unwritable --record is a usage error
+        target = Path(record)
+        if target.is_dir() or not target.parent.is_dir() or not os.access(target.parent, os.W_OK):
+            raise RecordPathError(f"--record {record}: not a writable file path")
     transport = Transport(open_bus(interface, channel))   # bus first: its errors leave nothing open
     tele = None
     if telemetry:

@@ -12,6 +12,9 @@ examples:
   sim-plant run                                    drives, arm and EMG node on udp_loopback (config)
   sim-plant run --bus socketcan:vcan0 --faults drop=0.01,seed=3
   sim-plant run --human replay:../shared/data/biceps_bursts_1khz.csv --truth truth.mcap
+  sim-plant run --emg-fault leadoff:ch1@2.0        electrode 1 off 2 s after the first SYNC
+  sim-plant run --emg-fault hum:biceps@1.5+2=0.1   0.1 mV of 50 Hz hum on the biceps for 2 s
+  sim-plant run --drive-fault emcy:1@3.0           drive 1 raises EMCY 0x1000 at 3 s, fault reaction
   sim-plant emg --duration 36 --out emg.csv        the synthetic wearer's raw EMG (replayable)
   sim-plant emg --human replay:../shared/data/biceps_bursts_1khz.csv --duration 5 --out x.csv
 
@@ -38,6 +41,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--faults", default=None, metavar="SPEC",
                    help="inject faults on what the plant sends, e.g. drop=0.01,dup=0.01,seed=1 "
                         "(see rtexo/buses/faulty.py)")
+    p.add_argument("--emg-fault", default=None, metavar="SPEC",
+                   help="EMG amplifier faults KIND:CHANNEL@START[+DURATION][=VALUE], comma-separated; "
+                        "KIND: leadoff (flat 0 and the frame's lead-off status bit), flat (=mV, default 0), "
+                        "clip (gain, default 1000, clipped at the ADC rail), offset (=mV, default 1), "
+                        "hum (50 Hz, =mV amplitude, default 0.05); CHANNEL: ch1, ch2 or a muscle name; "
+                        "times in s of plant time (SYNC count x dt), e.g. leadoff:ch1@2.0 "
+                        "(see sim_plant/faults.py)")
+    p.add_argument("--drive-fault", default=None, metavar="SPEC",
+                   help="drive errors, comma-separated: emcy:DRIVE@START[=CODE] (the drive sends EMCY CODE, "
+                        "default 0x1000, and runs its fault reaction), nan:DRIVE@START (its encoder reading "
+                        "turns non-finite: the state frame's position on its rail), e.g. emcy:1@2.0")
     p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
                    help="lockstep: wait longer before running on the own clock (default: realtime)")
     p.add_argument("--truth", default=None, metavar="FILE.mcap", help="record the plant's ground truth")
@@ -64,10 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from rtexo.buses import BusSpecError
     from rtexo.buses.faulty import FaultSpecError
+    from sim_plant.faults import PlantFaultSpecError
     from sim_plant.wearers.replay import ReplayError
     try:
         return args.func(args)
-    except (BusSpecError, FaultSpecError) as exc:
+    except (BusSpecError, FaultSpecError, PlantFaultSpecError) as exc:
         print(f"sim-plant: error: {exc}", file=sys.stderr)
         return 2
     except ConfigError as exc:
@@ -79,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"sim-plant: error: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:  # a runtime failure: one clear line, not a traceback (as rtexo's CLI)
+        print(f"sim-plant: failed: {exc.__class__.__name__}: {exc}", file=sys.stderr)
+        return 1
 
 
 def cmd_emg(args) -> int:
@@ -123,7 +141,12 @@ def cmd_run(args) -> int:
     from sim_plant.node import PlantNode
     from sim_plant.service import PlantService
 
+    from sim_plant.faults import PlantFaults, parse_drive_faults, parse_emg_faults
+
     cfg = load_config(args.config)
+    plant_faults = PlantFaults(cfg.cycle.dt,
+                               parse_emg_faults(args.emg_fault or "", [m.name for m in cfg.emg.muscles]),
+                               parse_drive_faults(args.drive_fault or ""))
     spec = args.human or cfg.wearer.model
     wearer = wearers.make(spec, cfg)
     interface, channel = parse_bus(args.bus) if args.bus else (cfg.bus.interface, cfg.bus.channel)
@@ -146,10 +169,14 @@ def cmd_run(args) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     mvc = controller_mvc(cfg, wearer)
-    plant = PlantNode(cfg, wearer, mvc)
+    plant = PlantNode(cfg, wearer, mvc, faults=plant_faults)
     writer = None
     if args.truth:
-        writer = SampleLog(args.truth + ".samples", TRUTH_FIELDS)
+        try:
+            writer = SampleLog(args.truth + ".samples", TRUTH_FIELDS)
+        except OSError as exc:
+            bus.shutdown()
+            raise ValueError(f"--truth {args.truth}: cannot create the recording ({exc.strerror})") from None
     publisher = session = None
     if not args.no_telemetry:
         from rtexo.telemetry import KIND_TRUTH, BatchPublisher, keys, open_session
@@ -157,6 +184,8 @@ def cmd_run(args) -> int:
             session = open_session("plant", args.zenoh, listen=[args.zenoh_listen] if args.zenoh_listen else None)
         except Exception as exc:
             bus.shutdown()
+            if writer is not None:
+                writer.close()
             raise ValueError(f"zenoh session could not open ({exc}); use --zenoh-listen tcp/127.0.0.1:PORT "
                              "or --no-telemetry") from None
         publisher = BatchPublisher(session, keys(cfg.robot.name)["truth"], KIND_TRUTH)
@@ -173,7 +202,9 @@ def cmd_run(args) -> int:
     configure_realtime(cfg.replace(timing=dataclasses.replace(
         cfg.timing, sched_fifo_priority=max(0, cfg.timing.sched_fifo_priority - 1), mlockall=False)), log)
     log(f"ready on {interface}:{channel} ({spec}; drives {', '.join(str(n) for n in (1, 2))}, EMG node 3)"
-        + (f", faults {args.faults}" if args.faults else ""))
+        + (f", faults {args.faults}" if args.faults else "")
+        + (f", EMG faults {args.emg_fault}" if args.emg_fault else "")
+        + (f", drive faults {args.drive_fault}" if args.drive_fault else ""))
     try:
         service.run()
     finally:

@@ -49,8 +49,11 @@ class Drive:
             return
         self.emcy.append(code)
         moving = self.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
+        # a fault during a quick stop (the master's heartbeat lost after it commanded the stop)
+        # goes on with that stop: the time without the brake stays within quick_stop_max_s
+        if self.state != DriveState.QUICK_STOP_ACTIVE:
+            self.reaction_cycles = 0
         self.state = DriveState.FAULT_REACTION_ACTIVE if moving else DriveState.FAULT
-        self.reaction_cycles = 0
 
     def on_sync(self, velocity: float) -> float:
         """SYNC: latch the newest command, run the protections; -> torque for the next cycle."""

@@ -5,9 +5,13 @@ On SYNC(k) every node samples and transmits; each drive applies, over [k, k+1], 
 command it held at SYNC(k) (a command received after SYNC(k) is latched at SYNC(k+1)), so a
 command computed in cycle k acts on [k+1, k+2]. The arm is integrated over each cycle with the
 drive torques minus the wearer's torque. The plant clock is the SYNC count: a gap in the SYNC
-counter advances the physics by the missed cycles.
+counter advances the physics by the missed cycles; a SYNC that resumes after the plant ran on
+its own clock (``run_without_sync``) is answered at once, the world having moved on. The
+plant's own faults (EMG amplifier, drive errors: sim_plant/faults.py) act on what it sends.
 """
 from __future__ import annotations
+
+import math
 
 from rtexo import cia402, protocol
 from rtexo.cia402 import DriveState
@@ -23,7 +27,7 @@ BLOCK = 1000   # the wearer's EMG comes in blocks of this many cycles
 
 
 class PlantNode:
-    def __init__(self, cfg: Config, wearer, mvc: tuple[float, ...] | None = None):
+    def __init__(self, cfg: Config, wearer, mvc: tuple[float, ...] | None = None, faults=None):
         self.cfg = cfg
         self.dt = dt = cfg.cycle.dt
         theta = cfg.plant.theta or cfg.robot.theta
@@ -46,6 +50,7 @@ class PlantNode:
         self.k: int | None = None
         self.counter = 0
         self._advanced = False
+        self.own_clock_cycles = 0          # cycles run without SYNC since the last one
         self.operational = False
         self.hb_cycles = max(1, int(round(cfg.bus.heartbeat_period_s / dt)))
         self.status_every = cfg.bus.status_every_cycles
@@ -53,6 +58,11 @@ class PlantNode:
         self.consumer_cycles = max(1, int(round(cfg.drives.heartbeat_consumer_s / dt)))
         self.cycles_since_master_hb: int | None = None     # None: consumer not yet active
         self.emg_status = 0
+        # the plant's own faults (sim_plant/faults.py): EMG amplifier faults, drive errors
+        self.faults = faults if faults else None
+        self._drive_due = list(faults.drive_due) if faults else []
+        self._emg_status_block: list[int] | None = None
+        self.encoder_invalid = [False, False]   # a drive whose reading is non-finite (--drive-fault nan)
         self._cmd_slot = {cid: i for i, cid in enumerate(protocol.CMD_IDS)}
 
     # -- frames in --------------------------------------------------------------------------
@@ -93,6 +103,12 @@ class PlantNode:
                 for d in self.drives:
                     d.fault(cia402.EMCY_HEARTBEAT)
         arm = self.arm
+        while self._drive_due and k >= self._drive_due[0][0]:
+            _, kind, drive, code = self._drive_due.pop(0)
+            if kind == "emcy":
+                self.drives[drive].fault(code)
+            else:
+                self.encoder_invalid[drive] = True
         self.drives[0].on_sync(arm.dq1)
         self.drives[1].on_sync(arm.dq2)
         b, i = divmod(k, BLOCK)
@@ -100,6 +116,8 @@ class PlantNode:
             self._load_block(b)
         q = self._emg_q
         self.emg_sample = (q[0][i], q[1][i])
+        if self._emg_status_block is not None:
+            self.emg_status = self._emg_status_block[i]
         self.tau_e = self.wearer.activation_torque(k) if self.use_activation else \
             (self._tau_true[0][i], self._tau_true[1][i])
 
@@ -110,6 +128,12 @@ class PlantNode:
         scale = protocol.EMG_SCALE
         q = np.clip(np.round(raw / scale), -32768, 32767) * scale
         t1, t2 = self.truth_emg.process(q)
+        if self.faults is not None:        # the amplifier's faults: after the truth, which they do not touch
+            sent, status = self.faults.emg_block(b, raw, 32767 * scale)
+            q = np.clip(np.round(sent / scale), -32768, 32767) * scale
+            self._emg_status_block = status
+            if status is None:
+                self.emg_status = 0
         rows = q.tolist()
         while len(rows) < 2:
             rows.append([0.0] * BLOCK)
@@ -123,6 +147,13 @@ class PlantNode:
         the answer goes out at once; missed SYNCs are caught up here."""
         if self.k is None:
             self._tick(counter)
+        elif self.own_clock_cycles and (self.counter - counter) & 0xFF <= self.own_clock_cycles:
+            # the master resumes after the plant ran on its own clock, which got to this SYNC's
+            # count or past it: the world cannot go back, so answer with what is there now (the
+            # plant's k then runs ahead of the master's by those cycles)
+            self.own_clock_cycles = 0
+            self.counter = counter
+            return self._frames(counter), None
         else:
             gap = (counter - self.counter) & 0xFF
             if gap == 0:
@@ -133,6 +164,7 @@ class PlantNode:
                 self._tick(self.k + 1)
         self.counter = counter
         self._advanced = False
+        self.own_clock_cycles = 0
         return self._frames(counter), self.truth()
 
     def advance(self) -> None:
@@ -157,6 +189,7 @@ class PlantNode:
             self._tick(self.k + 1)
             self._advanced = False
             self.counter = (self.counter + 1) & 0xFF
+            self.own_clock_cycles += 1
             frames.extend(self._emcy_frames())
             if self.k % self.hb_cycles == 0:
                 frames.extend(self._heartbeats())
@@ -191,8 +224,9 @@ class PlantNode:
                 if sw != self.last_status[i] or self.k % self.status_every == 0:
                     self.last_status[i] = sw
                     frames.append((protocol.STATUS_IDS[i], protocol.encode_status(sw, d.applied, counter)))
-            pdos.append((protocol.STATE_IDS[0], protocol.encode_state(arm.q1, arm.dq1, counter)))
-            pdos.append((protocol.STATE_IDS[1], protocol.encode_state(arm.q2, arm.dq2, counter)))
+            bad = self.encoder_invalid
+            pdos.append((protocol.STATE_IDS[0], protocol.encode_state(math.inf if bad[0] else arm.q1, arm.dq1, counter)))
+            pdos.append((protocol.STATE_IDS[1], protocol.encode_state(math.inf if bad[1] else arm.q2, arm.dq2, counter)))
             pdos.append((protocol.EMG_ID, protocol.encode_emg(self.emg_sample[0], self.emg_sample[1],
                                                               self.emg_status, counter)))
         frames.extend(self._emcy_frames())

@@ -23,19 +23,23 @@ class ReplayError(ValueError):
     """A replay file that cannot be used; the message says which file and why."""
 
 
+MAX_EMG_MV = 1000.0       # surface EMG is a few mV; beyond a volt the file is in other units
+MAX_SPAN_S = 86400.0      # the longest run (cycle.duration); the file is resampled whole
+
+
 def read_emg_csv(path: str | Path, muscles: list[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     path = Path(path)
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
+        with path.open(newline="", encoding="utf-8-sig") as fh:     # -sig: a spreadsheet's byte-order mark
             reader = csv.reader(fh)
             try:
                 header = [h.strip() for h in next(reader)]
             except StopIteration:
                 raise ReplayError(f"{path}: empty file (expected a header with time_s and <muscle>_mV)") from None
-            rows = [row for row in reader if row and any(v.strip() for v in row)]
+            rows = [(reader.line_num, row) for row in reader if row and any(v.strip() for v in row)]
     except FileNotFoundError:
         raise ReplayError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ReplayError(f"{path}: cannot read ({exc.__class__.__name__}: {exc})") from None
     if "time_s" not in header:
         raise ReplayError(f"{path}: expected a time_s column, found {header}")
@@ -46,22 +50,27 @@ def read_emg_csv(path: str | Path, muscles: list[str]) -> tuple[np.ndarray, dict
     cols = ["time_s"] + list(present.values())
     idx = [header.index(c) for c in cols]
     data = np.empty((len(rows), len(cols)))
-    for r, row in enumerate(rows):
+    for r, (line, row) in enumerate(rows):
         if len(row) < len(header):
-            raise ReplayError(f"{path}: line {r + 2} has {len(row)} fields, the header has {len(header)}")
+            raise ReplayError(f"{path}: line {line} has {len(row)} fields, the header has {len(header)}")
         for c, i in enumerate(idx):
             try:
                 v = float(row[i])
             except ValueError:
-                raise ReplayError(f"{path}: line {r + 2}, column {cols[c]}: not a number: {row[i]!r}") from None
+                raise ReplayError(f"{path}: line {line}, column {cols[c]}: not a number: {row[i]!r}") from None
             if not math.isfinite(v):
-                raise ReplayError(f"{path}: line {r + 2}, column {cols[c]}: not a finite number: {row[i]!r}")
+                raise ReplayError(f"{path}: line {line}, column {cols[c]}: not a finite number: {row[i]!r}")
+            if c and abs(v) > MAX_EMG_MV:
+                raise ReplayError(f"{path}: line {line}, column {cols[c]}: {row[i]!r} is not an EMG sample in mV "
+                                  f"(|x| <= {MAX_EMG_MV:g}; a file in uV or V needs converting)")
             data[r, c] = v
     if len(data) < 2:
         raise ReplayError(f"{path}: needs at least two samples, found {len(data)}")
     t = data[:, 0]
     if np.any(np.diff(t) <= 0):
         raise ReplayError(f"{path}: time_s must increase strictly")
+    if not t[-1] - t[0] <= MAX_SPAN_S:
+        raise ReplayError(f"{path}: time_s spans {t[-1] - t[0]:g} s; at most {MAX_SPAN_S:g} s (a day) is replayed")
     return t, {m: data[:, 1 + n] for n, m in enumerate(present)}
 
 
@@ -76,6 +85,8 @@ class ReplayWearer:
         t, channels = read_emg_csv(csv_path, muscles)
         fs = cfg.emg.sample_rate
         n = int(math.floor((t[-1] - t[0]) * fs + 1e-9)) + 1
+        if n < 2:
+            raise ReplayError(f"{csv_path}: spans {t[-1] - t[0]:g} s, less than two samples at {fs:g} Hz")
         grid = t[0] + np.arange(n) / fs
         self.signals: list[list[float] | None] = []
         self.mvc: list[float] = []

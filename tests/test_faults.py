@@ -1,0 +1,864 @@
+"""The fault matrix (SPEC section 6, docs/safety.md): every fault over real processes on a private
+udp_loopback channel, with its defined reaction, its detection and reaction times, and |tau_i| <=
+T_i throughout, read from the controller's recording and the plant's truth.
+
+Each case starts ``sim-plant run`` (``--faults`` for the bus, ``--emg-fault`` and
+``--drive-fault`` for the plant's own faults, ``--truth``) and ``rtexo run --duration``
+(``--record``, ``--stats``), provokes the fault and reads both recordings. Times are counted in
+cycles k of 1 ms: the controller's cycle (its realtime loop skips cycles after a stall, so k is
+wall time since it started) and the plant's cycle (the SYNC count: the same k while the plant
+follows the SYNC). Faults of the plant are scheduled in plant cycles, so their onset is known to
+the cycle.
+
+Bounds carry a margin for this host, which stalls the whole VM for tens of ms now and then: a
+stall adds its length to whatever is being timed (STALL_MARGIN). The logic under each bound is
+exact and asserted exactly where it can be: a stale fault names the cycles it counted, a stall
+fault the cycles it skipped. Cases marked slow run with ``-m slow``. RTEXO_FAULT_FIGURES=FILE.json
+collects the measured figures (docs/safety.md quotes them).
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rtexo import cia402
+from rtexo.buses.faulty import FaultInjector, FaultSpec
+from rtexo.cia402 import DriveState
+from rtexo.config import load_config
+from rtexo.emg import CLIPPING, FLAT, HUM, LEAD_OFF, OFFSET, OK, STATUS_NAMES, TorqueModel
+from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS
+from rtexo.node import State
+from rtexo.recording import TruncatedRecordingError, read_run, read_sample_log
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+CFG = load_config()
+T = CFG.robot.torque_limits
+DT = CFG.cycle.dt
+STALE = int(round(CFG.safety.stale_limit_s / DT))                   # 100 cycles
+CMD_TIMEOUT = int(round(CFG.drives.command_timeout_s / DT))          # 100 cycles
+HB_TIMEOUT = int(round(CFG.safety.heartbeat_timeout_s / DT))         # 250 cycles
+WINDOW = int(round(CFG.emg.quality.window_s * CFG.emg.sample_rate))  # 250 samples, one a cycle
+STALL_MARGIN = 40          # cycles: this host stalls the VM for tens of ms now and then
+LEFT_ENABLED = [int(s) for s in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE,
+                                 DriveState.SWITCH_ON_DISABLED, DriveState.FAULT)]
+
+
+@pytest.fixture(autouse=True)
+def _slow_cases_only_when_asked(request):
+    # pyproject's addopts do not deselect the slow marker, so a plain `pytest` would run them
+    if request.node.get_closest_marker("slow") and "slow" not in (request.config.getoption("markexpr") or "") \
+            and not os.environ.get("RTEXO_SLOW"):
+        pytest.skip("slow case: run with -m slow")
+
+
+# ----------------------------------------------------------------------------------------------
+# running a case
+
+
+def _port() -> int:
+    return random.randint(20000, 59999)
+
+
+def _wait_for(path: Path, text: str, timeout: float, proc: subprocess.Popen | None = None) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return True
+        if proc is not None and proc.poll() is not None:
+            break
+        time.sleep(0.01)
+    return path.exists() and text in path.read_text(errors="replace")
+
+
+def _stop(p: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 15) -> int | None:
+    if p.poll() is None:
+        p.send_signal(sig)
+    try:
+        return p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait(timeout=5)
+        return None
+
+
+@dataclass
+class Run:
+    """Both recordings of one case and what the processes said."""
+    dir: Path
+    ctrl_exit: int | None
+    plant_exit: int | None
+    stats: dict
+    ctrl_log: str
+    plant_log: str
+    state: np.ndarray = field(repr=False)        # controller samples, STATE_FIELDS columns
+    truth: np.ndarray = field(repr=False)        # plant truth, TRUTH_FIELDS columns
+    events: list = field(repr=False)             # (k, kind, text), k: controller cycle
+    run_k0: int = 0
+    marks: dict = field(default_factory=dict)    # what the action noted (times, pids)
+
+    def col(self, name: str) -> np.ndarray:
+        return self.state[:, STATE_FIELDS.index(name)]
+
+    def tcol(self, name: str) -> np.ndarray:
+        return self.truth[:, TRUTH_FIELDS.index(name)]
+
+    @property
+    def k(self) -> np.ndarray:
+        """Controller cycle of each sample (the samples' own k counts from RUNNING)."""
+        return self.col("k") + self.run_k0
+
+    def fault_k(self) -> int | None:
+        """The first cycle the controller spent in FAULT (its sample shows it; the event of a
+        fault raised by a frame carries the cycle before, the last one completed)."""
+        i = np.nonzero(self.col("state") == State.FAULT)[0]
+        return int(self.k[i[0]]) if len(i) else None
+
+    def fault_text(self) -> str:
+        return self.stats.get("fault") or next((t for _, kd, t in self.events if kd == "fault"), "")
+
+    def event_k(self, kind: str, words: str) -> int | None:
+        for k, kd, text in self.events:
+            if kd == kind and words in text:
+                return int(k)
+        return None
+
+    def truth_at(self, k: int) -> int:
+        """Index of the first truth row at or after plant cycle k."""
+        return int(np.searchsorted(self.tcol("k"), k))
+
+    def sample_at(self, k: int) -> int:
+        """Index of the first controller sample at or after controller cycle k."""
+        return int(np.searchsorted(self.k, k))
+
+
+HOST_STALL = ("controller loop stalled", "feedback stale")
+
+
+def scenario(tmp_path: Path, *, stall_expected: bool = False, **kw) -> Run:
+    """One case (see _scenario_once). The host stalls the whole VM for tens of ms now and then, and
+    a stall past the 100 ms stale limit is a correct FAULT, not a defect of the case: a case that
+    does not provoke one is run once more when it ends in one (and only then)."""
+    run = _scenario_once(tmp_path, **kw)
+    if not stall_expected and any(w in run.fault_text() for w in HOST_STALL):
+        again = tmp_path / "again"
+        again.mkdir()
+        run = _scenario_once(again, **kw)
+        run.marks["host stall, run again"] = True
+    return run
+
+
+def _scenario_once(tmp_path: Path, *, duration: float = 3.0, faults: str | None = None, emg_fault: str | None = None,
+                   drive_fault: str | None = None, config: Path | None = None, telemetry: bool = False,
+                   action=None, human: str | None = None, settle: float = 0.3, timeout: float = 40.0) -> Run:
+    """Plant and controller on a private channel; ``action(marks, ctrl, plant, zenoh endpoints)``
+    runs once the controller is RUNNING (kill, stop, ...). -> both recordings."""
+    channel = f"udp_loopback:239.74.163.2:{_port()}"
+    zc, zp = f"tcp/127.0.0.1:{_port()}", f"tcp/127.0.0.1:{_port()}"
+    cfg_args = ["--config", str(config)] if config else []
+    tele = (lambda ep: ["--zenoh-listen", ep]) if telemetry else (lambda ep: ["--no-telemetry"])
+    truth_path, rec_path = tmp_path / "truth.mcap", tmp_path / "c.mcap"
+    plant_args = ["-m", "sim_plant", "run", "--bus", channel, "--truth", str(truth_path), *cfg_args, *tele(zp)]
+    for opt, value in (("--faults", faults), ("--emg-fault", emg_fault), ("--drive-fault", drive_fault),
+                       ("--human", human)):
+        if value:
+            plant_args += [opt, value]
+    plant_log, ctrl_log = tmp_path / "plant.log", tmp_path / "controller.log"
+    marks: dict = {}
+    ctrl = None
+    with plant_log.open("w") as fh:
+        plant = subprocess.Popen([PY, *plant_args], cwd=ROOT, stdin=subprocess.DEVNULL, stdout=fh, stderr=fh)
+    try:
+        # started together: the controller waits in CONNECTING (5 s at most) for the plant's answers
+        with ctrl_log.open("w") as fh:
+            ctrl = subprocess.Popen([PY, "-m", "rtexo", "run", "--bus", channel, "--duration", str(duration),
+                                     "--record", str(rec_path), "--stats", str(tmp_path / "stats.json"),
+                                     *cfg_args, *tele(zc)], cwd=ROOT, stdin=subprocess.DEVNULL, stdout=fh, stderr=fh)
+        if action is not None:
+            assert _wait_for(ctrl_log, "-> RUNNING", 30, ctrl), ctrl_log.read_text() + plant_log.read_text()
+            action(marks, ctrl, plant, (zc, zp))
+        try:
+            ctrl_exit = ctrl.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            ctrl_exit = _stop(ctrl, signal.SIGKILL)
+        if plant.poll() is None:
+            time.sleep(settle)           # the drives finish their reaction to the controller's last frames
+        plant_exit = plant.returncode if plant.poll() is not None else _stop(plant)
+    finally:
+        for p in (ctrl, plant):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(timeout=5)
+    stats_path = tmp_path / "stats.json"
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    if rec_path.exists():
+        rec = read_run(rec_path)
+        state, events, run_k0 = rec.state, list(rec.events), (rec.counters or {}).get("run_k0") or 0
+    else:                                # a killed controller leaves its in-loop sample log
+        _, state, events = read_sample_log(str(rec_path) + ".samples")
+        run_k0 = next((k for k, kind, text in events if "-> RUNNING" in text), 0)
+    truth = read_run(truth_path).truth if truth_path.exists() else read_sample_log(str(truth_path) + ".samples")[1]
+    return Run(tmp_path, ctrl_exit, plant_exit, stats, ctrl_log.read_text(), plant_log.read_text(),
+               state, truth, events, run_k0, marks)
+
+
+# ----------------------------------------------------------------------------------------------
+# the reactions
+
+
+def _assert_torque_bounded(run: Run) -> None:
+    """|tau_i| <= T_i in every sample of both recordings, commanded and applied."""
+    assert len(run.state) > 0 and len(run.truth) > 0
+    for i in (1, 2):
+        commanded, applied = run.col(f"tau{i}"), run.tcol(f"tau{i}")
+        assert np.all(np.isfinite(commanded)) and np.all(np.isfinite(applied)), f"non-finite tau{i}"
+        assert np.abs(commanded).max() <= T[i - 1], f"commanded |tau{i}| {np.abs(commanded).max()} > {T[i - 1]}"
+        assert np.abs(applied).max() <= T[i - 1], f"applied |tau{i}| {np.abs(applied).max()} > {T[i - 1]}"
+
+
+def _assert_rides_through(run: Run) -> None:
+    """Ride through: the run ends as asked (STOPPED, exit 0) with no fault, and the drives stay in
+    Operation Enabled until the controller disables them."""
+    assert run.ctrl_exit == 0, run.ctrl_log[-3000:]
+    assert run.stats["final_state"] == "STOPPED" and not run.stats["fault"], run.stats.get("fault")
+    assert not np.any(run.col("state") == State.FAULT)
+    stopping = run.event_k("state", "-> STOPPING")
+    span = (run.tcol("k") > run.run_k0) & (run.tcol("k") <= stopping)
+    for i in (1, 2):
+        s = run.tcol(f"drive{i}_state")[span]
+        assert s[-1] == DriveState.OPERATION_ENABLED and not np.any(np.isin(s, LEFT_ENABLED)), \
+            f"drive {i} left Operation Enabled during the run"
+    _assert_torque_bounded(run)
+
+
+def _assert_fault_reaction(run: Run, words: str, onset_k: int | None = None,
+                           max_reaction: int = 3 + STALL_MARGIN) -> tuple[int, int]:
+    """FAULT for this reason: latched, zero torque and quick stop commanded from the fault cycle;
+    in the truth both drives leave Operation Enabled for a quick stop or their fault reaction
+    (bounded damping) within max_reaction cycles and end braked. -> (fault cycle, reaction cycles);
+    the joints' travel from the fault to their brakes is in run.marks["travel_rad"]."""
+    assert run.ctrl_exit == 1, run.ctrl_log[-3000:]
+    assert words in run.fault_text(), run.fault_text()
+    fk = run.fault_k()
+    assert fk is not None
+    after = run.k >= fk
+    assert np.all(run.col("state")[after] == State.FAULT)
+    assert np.all(run.col("tau1")[after] == 0.0) and np.all(run.col("tau2")[after] == 0.0)
+    reaction = []
+    quick_stop = int(round(CFG.drives.quick_stop_max_s / DT))
+    for i in (1, 2):
+        s = run.tcol(f"drive{i}_state")
+        j = run.truth_at(onset_k if onset_k is not None else fk - STALE)
+        left = np.nonzero(np.isin(s[j:], LEFT_ENABLED))[0]
+        assert len(left), f"drive {i} stayed in Operation Enabled after the fault"
+        stop = j + int(left[0])                  # the truth row where this drive's stop began
+        reaction.append(int(run.tcol("k")[stop]) - fk)
+        assert s[-1] in (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT), DriveState(int(s[-1])).name
+        braked = stop + int(np.nonzero(np.isin(s[stop:], [DriveState.SWITCH_ON_DISABLED, DriveState.FAULT]))[0][0])
+        # the brake is on within quick_stop_max_s of the stop's start (counted on the plant's clock)
+        assert int(run.tcol("k")[braked] - run.tcol("k")[stop]) <= quick_stop + 1
+        q = run.tcol(f"q{i}")
+        run.marks.setdefault("travel_rad", []).append(round(float(np.abs(q[stop:braked + 1] - q[stop]).max()), 4))
+        run.marks.setdefault("brake_after_cycles", []).append(int(run.tcol("k")[braked] - run.tcol("k")[stop]))
+    assert max(reaction) <= max_reaction, reaction
+    _assert_torque_bounded(run)
+    return fk, max(reaction)
+
+
+def _stale_runs(run: Run, mask: int) -> list[tuple[int, int]]:
+    """(first controller cycle, length) of every run of RUNNING cycles with any of these stale bits."""
+    running = run.col("state") == State.RUNNING
+    on = ((run.col("stale").astype(int) & mask) != 0) & running
+    k = run.k
+    runs, start = [], None
+    for i, v in enumerate(on):
+        if v and start is None:
+            start = i
+        elif not v and start is not None:
+            runs.append((int(k[start]), int(k[i] - k[start])))
+            start = None
+    return runs
+
+
+def _running_fraction_stale(run: Run, mask: int) -> float:
+    running = run.col("state") == State.RUNNING
+    return float(((run.col("stale").astype(int)[running] & mask) != 0).mean())
+
+
+def _figures(name: str, **values) -> None:
+    print(f"{name}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
+    path = os.environ.get("RTEXO_FAULT_FIGURES")
+    if path:
+        p = Path(path)
+        data = json.loads(p.read_text()) if p.exists() else {}
+        data[name] = values
+        p.write_text(json.dumps(data, indent=1, default=str))
+
+
+def _config(tmp_path: Path, change) -> Path:
+    """config/paper.yaml with ``change(raw dict)`` applied, written to tmp_path."""
+    raw = yaml.safe_load((ROOT / "config" / "paper.yaml").read_text())
+    change(raw)
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# the bus: loss, delay, duplicates, corruption, reordering, babble, NaN
+
+
+def test_frame_loss_1_percent_rides_through(tmp_path):
+    run = scenario(tmp_path, faults="drop=0.01,seed=11")
+    _assert_rides_through(run)
+    # each lost frame is seen in its own cycle (the stale bit), the law holds the last value
+    frac = _running_fraction_stale(run, 1)
+    longest = max((n for _, n in _stale_runs(run, 7)), default=0)
+    assert 0.002 < frac < 0.05 and longest < STALE / 2, (frac, longest)
+    _figures("frame loss 1 %", stale_fraction_drive1=round(frac, 4), longest_stale_cycles=longest,
+             detection="same cycle (stale bit)")
+
+
+def test_frame_loss_10_percent_rides_through_on_fresh_frames(tmp_path):
+    """10 % loss puts two heartbeats of some node in a row on the floor within seconds (seed 2 did
+    so before the heartbeat consumer counted the nodes' cyclic frames as signs of life)."""
+    run = scenario(tmp_path, faults="drop=0.10,seed=2")
+    _assert_rides_through(run)
+    frac = _running_fraction_stale(run, 1)
+    longest = max((n for _, n in _stale_runs(run, 7)), default=0)
+    assert 0.05 < frac < 0.2 and longest < STALE / 2, (frac, longest)
+    _figures("frame loss 10 %", stale_fraction_drive1=round(frac, 4), longest_stale_cycles=longest)
+
+
+def test_50ms_burst_of_loss_rides_through_within_the_stale_limit(tmp_path):
+    run = scenario(tmp_path, faults="burst=1.8+50", duration=3.0)
+    _assert_rides_through(run)
+    k0, n = max(_stale_runs(run, 7), key=lambda r: r[1])        # the burst (a host stall may add to it)
+    assert 45 <= n <= 50 + STALL_MARGIN, n
+    j = run.sample_at(k0)
+    assert int(run.col("stale")[j + 5]) == 7
+    # after it the frames are fresh again at once
+    assert int(run.col("stale")[run.sample_at(k0 + n) + 1]) == 0
+    _figures("burst 50 ms", stale_cycles=n, detection="same cycle (stale bit)",
+             recovered_after_cycles=n)
+
+
+def test_delayed_frames_ride_through(tmp_path):
+    run = scenario(tmp_path, faults="delay=0.05:20,seed=4")
+    _assert_rides_through(run)
+    frac = _running_fraction_stale(run, 7)
+    assert 0.05 < frac < 0.3, frac
+    _figures("delay 5 % by 20 ms", stale_fraction=round(frac, 4))
+
+
+def test_duplicated_frames_ride_through(tmp_path):
+    run = scenario(tmp_path, faults="dup=0.05,seed=6")
+    _assert_rides_through(run)
+    assert run.stats["frames_bad"] == 0
+    assert _running_fraction_stale(run, 7) < 0.05
+    _figures("duplicates 5 %", frames_bad=run.stats["frames_bad"])
+
+
+def test_reordered_frames_ride_through(tmp_path):
+    run = scenario(tmp_path, faults="reorder=0.05,seed=8")
+    _assert_rides_through(run)
+    frac = _running_fraction_stale(run, 7)
+    assert frac < 0.2, frac
+    _figures("reorder 5 %", stale_fraction=round(frac, 4))
+
+
+def test_corrupted_frames_are_rejected_or_fault_safely(tmp_path):
+    """A corrupted frame is refused where a check can tell (length, the rail, the plausibility of
+    position and velocity, the SYNC counter); one that passes every check is used for a cycle. A
+    flipped statusword reads as a drive that left Operation Enabled: that faults (fail safe), the
+    one outcome besides riding through."""
+    run = scenario(tmp_path, faults="corrupt=0.01,seed=12")
+    assert run.stats["frames_bad"] > 0
+    if run.ctrl_exit == 0:
+        _assert_rides_through(run)
+        outcome = "rode through"
+    else:
+        _assert_fault_reaction(run, "left Operation Enabled")
+        outcome = run.fault_text()
+    _figures("corruption 1 %", frames_bad=run.stats["frames_bad"], outcome=outcome)
+
+
+def _babbled(seed: int, n: int, hz: float = 300.0) -> list[tuple[int, bytes]]:
+    """The first n frames a babbling node with this seed sends (the fault bus's own generator)."""
+    now = [0.0]
+    injector = FaultInjector(FaultSpec(babble_hz=hz, seed=seed), clock=lambda: now[0])
+    out: list[tuple[int, bytes]] = []
+    while len(out) < n:
+        now[0] += 0.001
+        out.extend(injector.process(0x705, b"\x05")[1:])
+    return out[:n]
+
+
+def _indistinguishable(frames) -> list[tuple[int, str]]:
+    """Babbled frames a controller cannot tell from real ones that fault it: a valid EMCY, a drive
+    statusword other than Operation Enabled, a state frame on its rail."""
+    out = []
+    for i, (cid, d) in enumerate(frames):
+        if 0x81 <= cid <= 0x83 and len(d) == 8 and int.from_bytes(d[:2], "little"):
+            out.append((i, "EMCY"))
+        elif cid in (0x281, 0x282) and len(d) == 6 and \
+                cia402.state_from_statusword(int.from_bytes(d[:2], "little")) != DriveState.OPERATION_ENABLED:
+            out.append((i, "left Operation Enabled"))
+        elif cid in (0x181, 0x182) and len(d) == 8 and d[:4] in (b"\xff\xff\xff\x7f", b"\x00\x00\x00\x80"):
+            out.append((i, "non-finite"))
+    return out
+
+
+def test_babbling_node_is_counted_and_ridden_through(tmp_path):
+    """300 random frames a second (random id, length, data). Seed 3's first 4000 hold no frame that
+    a controller could not tell from a real fault (test below: seed 5 does)."""
+    assert _indistinguishable(_babbled(3, 4000)) == []
+    run = scenario(tmp_path, faults="babble=300,seed=3")
+    _assert_rides_through(run)
+    assert run.stats["frames_unknown"] > 300 and run.stats["frames_bad"] > 0
+    _figures("babbling node 300/s", frames_unknown=run.stats["frames_unknown"], frames_bad=run.stats["frames_bad"])
+
+
+@pytest.mark.slow
+def test_babbled_emcy_faults_like_a_real_one(tmp_path):
+    first = _indistinguishable(_babbled(5, 4000))
+    assert first and first[0][1] == "EMCY"
+    run = scenario(tmp_path, faults="babble=300,seed=5", duration=8.0, settle=1.2)
+    _assert_fault_reaction(run, "EMCY")
+    _figures("babbled EMCY", fault=run.fault_text(), babbled_frame_index=first[0][0],
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+def test_nan_in_state_frames_faults_at_once(tmp_path):
+    """nan=: the fault bus puts a state frame's position on its int32 rail, where an encoder's
+    non-finite reading ends up; NaN/Inf anywhere -> FAULT (SPEC 6), in the cycle it arrives."""
+    # with only nan= set, the fault bus draws one number per state frame: seed 13 hits state frame
+    # number 392 of the plant's (two a cycle), well after RUNNING began (cycle 5 or so)
+    rng = random.Random(13)
+    first = next(i for i in range(100_000) if rng.random() < 0.002)
+    assert first == 392
+    run = scenario(tmp_path, faults="nan=0.002,seed=13", settle=1.2)
+    fk, reaction = _assert_fault_reaction(run, "non-finite state")
+    assert run.stats["frames_bad"] >= 1
+    _figures("NaN in a state frame (nan=0.002)", fault_cycle=fk, reaction_cycles=reaction,
+             detection="at ingest, in the cycle the frame arrives",
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+def test_drive_reporting_nan_faults_within_a_cycle(tmp_path):
+    """The same from the drive at a known cycle (--drive-fault nan:2@1.5)."""
+    onset = int(round(1.5 / DT))
+    run = scenario(tmp_path, drive_fault="nan:2@1.5", settle=1.2)
+    fk, reaction = _assert_fault_reaction(run, "drive 2 reports a non-finite state", onset)
+    assert 0 <= fk - onset <= 1 + STALL_MARGIN, fk - onset
+    _figures("drive reports NaN", detection_cycles=fk - onset, reaction_cycles=reaction,
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+# ----------------------------------------------------------------------------------------------
+# drives and processes
+
+
+def test_drive_emcy_faults_and_quick_stops_the_other_drive(tmp_path):
+    onset = int(round(1.5 / DT))
+    run = scenario(tmp_path, drive_fault="emcy:1@1.5", settle=1.2)
+    fk, reaction = _assert_fault_reaction(run, "EMCY 0x1000 from node 1", onset)
+    assert 0 <= fk - onset <= 1 + STALL_MARGIN, fk - onset     # the EMCY answers SYNC(onset)
+    d1 = run.tcol("drive1_state")[run.truth_at(onset):]
+    assert d1[0] == DriveState.FAULT_REACTION_ACTIVE               # its own fault reaction at once
+    d2 = run.tcol("drive2_state")
+    left2 = run.truth_at(fk) + int(np.nonzero(np.isin(run.tcol("drive2_state")[run.truth_at(fk):], LEFT_ENABLED))[0][0])
+    assert d2[left2] in (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)   # by the controller's command
+    _figures("drive EMCY", detection_cycles=fk - onset, reaction_cycles=reaction,
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+def test_killed_plant_faults_the_controller_on_stale_feedback(tmp_path):
+    def kill_plant(marks, ctrl, plant, zenoh):
+        time.sleep(1.0)
+        plant.kill()
+    run = scenario(tmp_path, action=kill_plant, stall_expected=True)
+    assert run.ctrl_exit == 1 and "feedback stale for" in run.fault_text(), run.fault_text()
+    counted = int(run.fault_text().split("stale for ")[1].split()[0])
+    assert counted == STALE + 1 or STALE + 1 < counted <= STALE + 1 + STALL_MARGIN, counted
+    fk = run.fault_k()
+    fresh = run.k[(run.col("stale").astype(int) & 3) == 0]
+    last_fresh = int(fresh[fresh < fk][-1])
+    assert fk - last_fresh == counted or fk - last_fresh == counted - 1
+    after = run.k > fk
+    assert np.all(run.col("tau1")[after] == 0) and np.all(run.col("tau2")[after] == 0)
+    _assert_torque_bounded(run)
+    _figures("plant killed", detection_cycles=fk - last_fresh, reaction="zero torque and quick stop commanded "
+             "in the same cycle (no drive left to obey)")
+
+
+def test_killed_controller_makes_the_drives_quick_stop_on_their_own(tmp_path):
+    def kill_controller(marks, ctrl, plant, zenoh):
+        time.sleep(1.0)
+        ctrl.kill()
+    run = scenario(tmp_path, action=kill_controller, settle=1.5)
+    assert run.ctrl_exit == -signal.SIGKILL and run.plant_exit == 0
+    k, tau = run.tcol("k"), (run.tcol("tau1"), run.tcol("tau2"))
+    stops = []
+    for i in (1, 2):
+        s = run.tcol(f"drive{i}_state")
+        enabled = np.nonzero(s == DriveState.OPERATION_ENABLED)[0]
+        last_on = int(enabled[-1])
+        assert s[last_on + 1] == DriveState.FAULT_REACTION_ACTIVE or s[last_on + 1] == DriveState.FAULT
+        # the command timeout, counted in the plant's cycles from the last command latched (the
+        # last change of the applied torques; the killed controller's own log lost its buffer)
+        applied = np.c_[tau[0][:last_on + 1], tau[1][:last_on + 1]]
+        last_cmd = int(np.nonzero(np.any(np.diff(applied, axis=0) != 0, axis=1))[0][-1]) + 1
+        timeout = int(k[last_on + 1] - k[last_cmd])
+        assert CMD_TIMEOUT <= timeout <= CMD_TIMEOUT + 3, timeout
+        reaction = s == DriveState.FAULT_REACTION_ACTIVE
+        assert np.all(np.abs(tau[i - 1][reaction]) <= T[i - 1])
+        assert s[-1] == DriveState.FAULT                       # latched, brake on
+        done = int(np.nonzero(s[last_on + 1:] == DriveState.FAULT)[0][0])
+        assert done <= int(round(CFG.drives.quick_stop_max_s / DT)) + 1
+        q = run.tcol(f"q{i}")
+        moved = float(np.abs(q[last_on:last_on + done + 2] - q[last_on]).max())
+        stops.append((timeout, done, round(moved, 4)))
+    _assert_torque_bounded(run)
+    _figures("controller killed", command_timeout_cycles=[t for t, _, _ in stops],
+             fault_reaction_to_brake_cycles=[d for _, d, _ in stops],
+             joint_travel_during_reaction_rad=[m for _, _, m in stops])
+
+
+def _sigstop(seconds: float):
+    def act(marks, ctrl, plant, zenoh):
+        time.sleep(1.0)
+        os.kill(ctrl.pid, signal.SIGSTOP)
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        os.kill(ctrl.pid, signal.SIGCONT)
+        marks["stopped_s"] = time.monotonic() - t0
+    return act
+
+
+def _gap(run: Run) -> tuple[int, int]:
+    """The largest jump of the controller's cycle count: (cycle before it, cycles jumped)."""
+    k = run.k
+    i = int(np.argmax(np.diff(k)))
+    return int(k[i]), int(k[i + 1] - k[i])
+
+
+def test_controller_stopped_for_100ms_faults_when_it_resumes(tmp_path):
+    """SIGSTOP for 100 ms = the stale limit = the drives' command timeout. Defined outcome: FAULT
+    and a quick stop. The controller counts the cycles its loop skipped and at the stale limit
+    faults in its first cycle back, before it acts on anything. The drives may have reached their
+    own command timeout first (the stop lasts 100 ms plus the signals' latency): then the EMCY
+    0x8250 waiting for the controller is what it reads first. Either way: FAULT, quick stop."""
+    run = scenario(tmp_path, action=_sigstop(0.1), settle=1.2, stall_expected=True)
+    assert run.ctrl_exit == 1
+    before, jumped = _gap(run)
+    if "controller loop stalled" in run.fault_text():
+        assert jumped >= STALE, jumped
+        fk, reaction = _assert_fault_reaction(run, "controller loop stalled", before, max_reaction=2 + STALL_MARGIN)
+        assert fk == before + jumped and f"stalled for {jumped} cycles" in run.fault_text()
+        first = "the controller (stall)"
+    else:
+        # the drives stopped themselves; the controller, stopped in the middle of a cycle, read
+        # their EMCY before it could skip: its cycle count lags the plant's, no reaction time
+        fk, reaction = _assert_fault_reaction(run, "EMCY 0x8250", None, max_reaction=10 ** 6)
+        for i in (1, 2):
+            assert DriveState.FAULT_REACTION_ACTIVE in run.tcol(f"drive{i}_state")
+        first, jumped = "the drives (command timeout)", None
+    _figures("controller SIGSTOP 100 ms", stopped_ms=round(1e3 * run.marks["stopped_s"], 1), skipped_cycles=jumped,
+             detected_first_by=first, reaction_cycles=reaction,
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+def test_controller_stopped_for_50ms_rides_through(tmp_path):
+    run = scenario(tmp_path, action=_sigstop(0.05))
+    _assert_rides_through(run)
+    before, jumped = _gap(run)
+    assert 50 <= jumped < STALE, jumped
+    _figures("controller SIGSTOP 50 ms", skipped_cycles=jumped)
+
+
+@pytest.mark.slow
+def test_controller_stopped_for_150ms_the_drives_stop_first(tmp_path):
+    """Beyond the drives' command timeout the drives quick-stop on their own (EMCY 0x8250) while
+    the controller is frozen; it faults in its first cycle back."""
+    run = scenario(tmp_path, action=_sigstop(0.15), settle=1.2, stall_expected=True)
+    # the drives' own fault reaction (not the controller's quick stop command), then its FAULT
+    _assert_fault_reaction(run, "EMCY 0x8250", None, max_reaction=10 ** 6)
+    for i in (1, 2):
+        s = run.tcol(f"drive{i}_state")
+        left = int(np.nonzero(np.isin(s[run.truth_at(run.run_k0 + 10):], LEFT_ENABLED))[0][0])
+        assert s[run.truth_at(run.run_k0 + 10) + left] == DriveState.FAULT_REACTION_ACTIVE
+    _figures("controller SIGSTOP 150 ms", fault=run.fault_text(),
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+def test_joint_limit_violation_faults_within_a_cycle(tmp_path):
+    """A tight upper position limit on joint 1 (the reference passes 2.3 rad at t = 0.8 s)."""
+    limit = 2.3
+    config = _config(tmp_path, lambda raw: raw["robot"].update(position_limits=[[-20.0, limit], [-20.0, 20.0]]))
+    run = scenario(tmp_path, config=config, settle=1.2)
+    q1 = run.tcol("q1")
+    crossing = int(run.tcol("k")[np.nonzero(q1 > limit)[0][0]])
+    fk, reaction = _assert_fault_reaction(run, "joint 1 position", crossing)
+    assert 0 <= fk - crossing <= 1 + STALL_MARGIN, fk - crossing
+    overshoot = float(q1.max() - limit)
+    _figures("joint limit", detection_cycles=fk - crossing, reaction_cycles=reaction,
+             overshoot_rad=round(overshoot, 4),
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+# ----------------------------------------------------------------------------------------------
+# telemetry: the recorder and other zenoh peers come and go
+
+
+def test_killed_recorder_leaves_the_controller_running(tmp_path):
+    rec = tmp_path / "rec.mcap"
+
+    def kill_recorder(marks, ctrl, plant, zenoh):
+        r = subprocess.Popen([PY, "-m", "tools.telemetry", "record", "--out", str(rec), "--quiet", "--connect",
+                              *zenoh], cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+        time.sleep(2.5)
+        r.kill()
+        r.wait(timeout=5)
+        marks["killed"] = True
+    run = scenario(tmp_path, telemetry=True, action=kill_recorder, duration=4.0)
+    _assert_rides_through(run)
+    assert run.marks["killed"]
+    # what it left reads up to its last complete chunk (1 MiB: maybe none yet after 2.5 s)
+    with pytest.raises(TruncatedRecordingError) as cut:
+        read_run(rec)
+    assert read_run(rec, allow_truncated=True).state.shape[0] == cut.value.readable_state_samples
+    # the controller's publishing never waited on the dead subscriber (a recorder starting takes
+    # a CPU of this 2-CPU host for a second: stale runs of tens of cycles are that, not a wait)
+    assert max((n for _, n in _stale_runs(run, 7)), default=0) < STALE // 2
+    windows = run.stats["windows"]
+    assert max(w["period_us"]["max"] for w in windows) < 1000 * (1 + STALL_MARGIN)
+    _figures("recorder killed", recorded_state_samples=cut.value.readable_state_samples,
+             longest_stale_cycles=max((n for _, n in _stale_runs(run, 7)), default=0),
+             controller="rode through", worst_period_ms=round(max(w["period_us"]["max"] for w in windows) / 1e3, 2))
+
+
+def test_zenoh_peers_that_go_away_leave_the_controller_running(tmp_path):
+    """A tools session subscribes to everything and closes; a `tail` is killed mid-stream."""
+    got = {"batches": 0}
+
+    def peers(marks, ctrl, plant, zenoh):
+        from rtexo.telemetry import open_session
+        session = open_session("tools", connect=list(zenoh))
+        sub = session.declare_subscriber("rtexo/**", lambda sample: got.__setitem__("batches", got["batches"] + 1))
+        tail = subprocess.Popen([PY, "-m", "tools.telemetry", "tail", "--connect", *zenoh], cwd=ROOT,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(1.0)
+        sub.undeclare()
+        session.close()
+        time.sleep(0.5)
+        tail.kill()
+        tail.wait(timeout=5)
+    run = scenario(tmp_path, telemetry=True, action=peers, duration=3.5)
+    _assert_rides_through(run)
+    assert got["batches"] > 50
+    assert max((n for _, n in _stale_runs(run, 7)), default=0) < STALE // 2      # as for the recorder
+    publish = run.stats.get("publish") or {}
+    assert publish.get("errors", 0) == 0
+    _figures("zenoh peers gone", batches_received=got["batches"], publish_errors=publish.get("errors"),
+             longest_stale_cycles=max((n for _, n in _stale_runs(run, 7)), default=0))
+
+
+# ----------------------------------------------------------------------------------------------
+# EMG: lead-off, flat line, clipping, DC offset, mains hum
+
+
+EMG_CASES = {
+    # kind: (spec on the biceps, status code, detection bound in cycles)
+    "leadoff": ("leadoff:ch1@1.51+1.0", LEAD_OFF, 1),                 # the frame's lead-off bit
+    "flat": ("flat:ch1@1.51+1.0", FLAT, 2 * WINDOW),
+    "clip": ("clip:ch1@1.51+1.0", CLIPPING, 30),                      # flagged within the window
+    "offset": ("offset:ch1@1.51+1.0", OFFSET, 2 * WINDOW),           # 1 mV: its sum, ~125 samples
+    "hum": ("hum:ch1@1.51+1.0", HUM, 2 * WINDOW),
+}
+
+
+@pytest.mark.parametrize("kind", list(EMG_CASES))
+def test_emg_fault_degrades_tau_e_then_recovers(tmp_path, kind):
+    spec, code, bound = EMG_CASES[kind]
+    # 10 ms after a window began (windows count from the first EMG sample, in CONNECTING): the
+    # window holding the onset is mostly clean, the worst case for the window-end verdicts
+    onset, end = int(round(1.51 / DT)), int(round(2.51 / DT))
+    run = scenario(tmp_path, emg_fault=spec, duration=3.5)
+    _assert_rides_through(run)                     # degrade is not a fault (emg.on_bad_channel)
+    k, status, tau_e2 = run.k, run.col("emg_status1").astype(int), run.col("tau_e2")
+    assert np.all(status[k < onset] == OK)
+    bad = np.nonzero((status != OK) & (k >= onset))[0]
+    detected = int(k[bad[0]])
+    assert status[bad[0]] == code, STATUS_NAMES[int(status[bad[0]])]
+    assert 0 <= detected - onset <= bound + STALL_MARGIN, detected - onset
+    warned = run.event_k("warning", "tau_e degraded to 0")
+    assert warned == detected
+    # tau_e of the elbow is 0 for as long as the channel is not OK; the triceps alone is not used
+    assert np.all(tau_e2[status != OK] == 0.0)
+    recovered = run.event_k("event", "EMG recovered")
+    assert recovered is not None and end <= recovered <= end + 2 * WINDOW + STALL_MARGIN
+    assert np.all(status[(k >= recovered)] == OK)
+    # no release of what the fault left in the envelope: the biceps' part of tau_e rises from its
+    # value at rest (its passive force) after the recovery
+    j = run.sample_at(recovered)
+    assert run.col("e1")[j] < 0.01
+    rest = TorqueModel(CFG.emg).tau_e([0.0, float(run.col("e2")[j])])[1]
+    assert abs(tau_e2[j] - rest) < 0.05 and np.all(np.isfinite(tau_e2))
+    truth_tau_e2 = run.tcol("tau_e2")
+    before = (k >= onset) & (k < detected)
+    phantom = float(np.max(np.abs(tau_e2[before] - truth_tau_e2[[run.truth_at(x) for x in k[before]]]))) \
+        if before.any() else 0.0
+    assert phantom <= CFG.emg.M_e[1]
+    _figures(f"EMG {kind}", detection_cycles=detected - onset, recovery_cycles_after_end=recovered - end,
+             tau_e_error_before_detection_nm=round(phantom, 3))
+
+
+def test_emg_fault_faults_when_configured_so(tmp_path):
+    config = _config(tmp_path, lambda raw: raw["emg"].update(on_bad_channel="fault"))
+    onset = int(round(1.5 / DT))
+    run = scenario(tmp_path, emg_fault="leadoff:ch2@1.5", config=config, settle=1.2)
+    fk, reaction = _assert_fault_reaction(run, "EMG channel triceps: lead-off", onset)
+    assert 0 <= fk - onset <= 1 + STALL_MARGIN
+    _figures("EMG lead-off, on_bad_channel: fault", detection_cycles=fk - onset, reaction_cycles=reaction,
+             travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
+
+
+# ----------------------------------------------------------------------------------------------
+# the node's reactions cycle by cycle (in process, no clock): what the matrix above relies on
+
+
+class _Bench:
+    """Controller and plant nodes in one process, frames passed directly and editable."""
+
+    def __init__(self, cfg=CFG):
+        from rtexo.node import ControllerNode
+        from rtexo.simulate import controller_mvc
+        from sim_plant import wearers
+        from sim_plant.node import PlantNode
+        wearer = wearers.make("synthetic", cfg)
+        mvc = controller_mvc(cfg, wearer)
+        self.c, self.p = ControllerNode(cfg, "jsic", mvc), PlantNode(cfg, wearer, mvc)
+        for can_id, data in self.p.boot():
+            self.c.ingest(can_id, data)
+        self.k = 0
+
+    def step(self, edit=None, k: int | None = None):
+        """One cycle k (default: the next); ``edit(frames) -> frames`` changes what arrives."""
+        k = self.k if k is None else k
+        self.c.sync_frame(k)
+        frames, _ = self.p.on_sync(k & 0xFF)
+        self.p.advance()
+        frames = list(frames) if edit is None else edit(list(frames))
+        for can_id, data in frames:
+            self.c.ingest(can_id, data)
+        commands, sample = self.c.cycle(k)
+        for can_id, data in commands:
+            self.p.on_frame(can_id, data)
+        self.k = k + 1
+        return commands, sample
+
+    def until_running(self, extra: int = 200) -> "_Bench":
+        while self.c.state != State.RUNNING:
+            self.step()
+            assert self.k < 100
+        for _ in range(extra):
+            self.step()
+        return self
+
+
+def _state_frame(position: float, velocity: float, counter: int) -> bytes:
+    from rtexo import protocol
+    return protocol.encode_state(position, velocity, counter)
+
+
+def test_a_late_frame_never_replaces_the_cycles_fresh_one():
+    from rtexo import protocol
+    b = _Bench().until_running()
+
+    def late_after_fresh(frames):
+        return frames + [(protocol.STATE_IDS[0], _state_frame(b.c.position[0] - 0.01, 0.0, (b.k - 20) & 0xFF))]
+    b.step(late_after_fresh)
+    assert b.c.frames_late == 1 and b.c.frames_bad == 0
+    assert b.c.state_counter[0] == (b.k - 1) & 0xFF         # the fresh frame stood
+    assert b.c.state == State.RUNNING
+
+
+def test_a_flipped_velocity_bit_is_refused_not_a_velocity_fault():
+    from rtexo import protocol
+    b = _Bench().until_running()
+    v = b.c.velocity[0]
+
+    def flip(frames):
+        out = []
+        for can_id, data in frames:
+            if can_id == protocol.STATE_IDS[0]:
+                raw = bytearray(data)
+                raw[6] ^= 0x80                      # bit 23 of the velocity: its sign, -838 rad/s
+                data = bytes(raw)
+            out.append((can_id, data))
+        return out
+    _, sample = b.step(flip)
+    assert b.c.frames_bad == 1 and b.c.state == State.RUNNING
+    assert sample[STATE_FIELDS.index("stale")] & 1                 # that cycle had no drive-1 feedback
+    assert abs(b.c.velocity[0] - v) < 1.0
+
+
+def test_a_stall_as_long_as_the_stale_limit_faults_one_shorter_does_not():
+    for skipped, faults in ((STALE - 1, False), (STALE, True)):
+        b = _Bench().until_running()
+        b.step(k=b.k - 1 + skipped)
+        assert (b.c.state == State.FAULT) == faults, (skipped, b.c.fault_reason)
+        if faults:
+            assert f"stalled for {skipped} cycles" in b.c.fault_reason
+
+
+def test_nmt_start_is_repeated_while_connecting():
+    """A plant started after the controller still gets started (it missed the first NMT)."""
+    from rtexo import protocol
+    from rtexo.node import ControllerNode
+    c = ControllerNode(CFG, "jsic", (0.2, 0.2))
+    sent = []
+    for k in range(301):
+        c.sync_frame(k)
+        frames, _ = c.cycle(k)
+        sent += [k for can_id, _ in frames if can_id == protocol.NMT_ID]
+    assert sent == [0, 100, 200, 300] and c.state == State.CONNECTING
+
+
+def test_cyclic_frames_keep_a_node_alive_when_its_heartbeats_are_lost():
+    from rtexo import protocol
+    b = _Bench().until_running()
+    no_heartbeats = lambda frames: [f for f in frames if not protocol.HEARTBEAT_BASE < f[0] <= protocol.HEARTBEAT_BASE + 3]  # noqa: E731
+    for _ in range(3 * HB_TIMEOUT):
+        b.step(no_heartbeats)
+    assert b.c.state == State.RUNNING
+    # the EMG node falls silent altogether: tau_e degrades at the EMG stale limit, then its
+    # heartbeat timeout faults
+    silent = lambda frames: [f for f in no_heartbeats(frames) if f[0] != protocol.EMG_ID]  # noqa: E731
+    for _ in range(HB_TIMEOUT + 2):
+        b.step(silent)
+    assert b.c.emg_degraded and b.c.state == State.FAULT and "heartbeat of node 3" in b.c.fault_reason
+
+
+def test_lead_off_bit_degrades_tau_e_in_the_cycle_it_arrives():
+    from rtexo import protocol
+    b = _Bench().until_running()
+
+    def lead_off(frames):
+        return [(i, d[:4] + bytes((d[4] | 0x01,)) + d[5:]) if i == protocol.EMG_ID else (i, d) for i, d in frames]
+    _, sample = b.step(lead_off)
+    assert sample[STATE_FIELDS.index("emg_status1")] == LEAD_OFF and sample[STATE_FIELDS.index("tau_e2")] == 0.0
+    assert b.c.emg_degraded and b.c.state == State.RUNNING
