@@ -89,6 +89,7 @@ class ControllerNode:
         self.enable_cycles = cyc(s.enable_timeout_s)
         self.hold_cycles = cyc(s.stop_hold_s)
         self.hb_period_cycles = max(1, int(round(cfg.bus.heartbeat_period_s / dt)))
+        self._hb_due = 0                              # the cycle our next heartbeat is due in
         self.run_cycles = None if duration is None else int(round(duration / dt))
 
         self.state = State.INIT
@@ -286,7 +287,10 @@ class ControllerNode:
         state = self.state             # a bad channel faults here when configured so: act on it now
 
         frames = []
-        if k % self.hb_period_cycles == 0:
+        if k >= self._hb_due:
+            # due by the cycle count, not k % period: a stall that skips the cycle a heartbeat was
+            # due in must not drop it (two skipped in a row tripped the drives' 250 ms consumer)
+            self._hb_due = k + self.hb_period_cycles
             frames.append((protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE,
                            protocol.encode_heartbeat(cia402.HB_OPERATIONAL)))
         if state < State.ENABLING:

@@ -143,7 +143,9 @@ class Run:
         return int(np.searchsorted(self.k, k))
 
 
-HOST_STALL = ("controller loop stalled", "feedback stale")
+# what a host stall past a limit looks like when the case did not provoke it: stale feedback at the
+# controller, or the drives timing out the command stream (0x8250) or the heartbeat (0x8130)
+HOST_STALL = ("controller loop stalled", "feedback stale", "EMCY 0x8130", "EMCY 0x8250")
 
 
 def scenario(tmp_path: Path, *, stall_expected: bool = False, **kw) -> Run:
@@ -862,3 +864,17 @@ def test_lead_off_bit_degrades_tau_e_in_the_cycle_it_arrives():
     _, sample = b.step(lead_off)
     assert sample[STATE_FIELDS.index("emg_status1")] == LEAD_OFF and sample[STATE_FIELDS.index("tau_e2")] == 0.0
     assert b.c.emg_degraded and b.c.state == State.RUNNING
+
+
+def test_the_controllers_heartbeat_survives_skipped_cycles():
+    """Stalls that skip the cycles two heartbeats were due in (k = 1600 and 1700, as a busy host
+    did once) must not silence the controller for the drives' 250 ms heartbeat consumer."""
+    from rtexo import protocol
+    b = _Bench().until_running(extra=1500)
+    sent = []
+    while b.k < 1900:
+        k = b.k + (5 if b.k in (1596, 1699) else 0)
+        commands, _ = b.step(k=k)
+        sent += [k for can_id, _ in commands if can_id == protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE]
+    assert max(sent) >= 1800 and all(later - earlier <= 105 for earlier, later in zip(sent, sent[1:])), sent
+    assert b.c.state == State.RUNNING and all(d.state == DriveState.OPERATION_ENABLED for d in b.p.drives)

@@ -35,6 +35,8 @@ CFG = load_config()
 T = CFG.robot.torque_limits
 TAU1, TAU2 = STATE_FIELDS.index("tau1"), STATE_FIELDS.index("tau2")
 COUNTS: dict[str, int] = {}
+
+
 def _fast(examples: int):
     """Examples of a fixed count, no deadline, no example database (the counts are the point)."""
     return settings(max_examples=examples, deadline=None, suppress_health_check=[HealthCheck.too_slow],
@@ -368,8 +370,6 @@ def test_a_yaml_integer_of_5000_digits_is_a_config_error(tmp_path):
 
 # valid configurations on which something after loading fails (found by the sweep below)
 KNOWN_DOWNSTREAM = {
-    ("robot.properties.k_c", 0): "bounds.derive: f_m / k_c (Assumption 3); config allows k_c >= 0",
-    ("robot.properties.k_c", -0.0): "the same",
     ("robot.properties.mu_M", 1e-320): "bounds.derive divides by mu_M ** 2 (underflows to 0)",
     ("robot.properties.mu_M", 1e308): "bounds.derive overflows (mu_M ** 2)",
     ("robot.properties.k_c", 1e308): "bounds.derive overflows",
