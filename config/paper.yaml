@@ -68,8 +68,9 @@ timing:
 drives:
   command_timeout_s: 0.1         # no torque command for this long in Operation Enabled -> EMCY 0x8250
   heartbeat_consumer_s: 0.25     # controller heartbeat missing this long -> EMCY 0x8130
-  quick_stop_damping: [20.0, 2.0]  # Nm s/rad, bounded by T_i
-  quick_stop_max_s: 1.0
+  quick_stop_damping: [200.0, 15.0]  # Nm s/rad, bounded by T_i: 20 / 2 let joint 2 fall 0.6-3.8 rad
+                                   # against gravity before the brake (docs/safety.md)
+  quick_stop_max_s: 0.3           # then the brake holds the joint
   standstill_velocity: 0.02      # rad/s: quick stop complete, brake engaged
 
 plant:

@@ -226,8 +226,8 @@ class Drives:
     """The emulated CiA 402 drives' own protections (sim_plant)."""
     command_timeout_s: float = _f(0.1, gt=0, le=10)
     heartbeat_consumer_s: float = _f(0.25, gt=0, le=10)
-    quick_stop_damping: Pair = _f((20.0, 2.0), gt=0)
-    quick_stop_max_s: float = _f(1.0, gt=0, le=10)
+    quick_stop_damping: Pair = _f((200.0, 15.0), gt=0)
+    quick_stop_max_s: float = _f(0.3, gt=0, le=10)
     standstill_velocity: float = _f(0.02, gt=0)
 
 
