@@ -104,13 +104,15 @@ emg:
   # (12), (47): tau_e = sigma_s(u_e; L_e, M_e); the shoulder is free: M_e1 = 0 -> tau_e1 = 0
   M_e: [0.0, 8.5]
   L_e_ratio: 0.9
-  # EMG quality monitor (per channel, over a sliding window)
+  # EMG quality monitor (per channel, over tumbling windows of window_s)
   quality:
     window_s: 0.25
     flat_rms_mV: 0.001           # lead-off / flat line: high-passed RMS below this
     clip_mV: 3.2                 # |raw| at or above this counts as clipped (ADC rail 3.2767 mV)
     clip_fraction: 0.02          # more than this fraction of clipped samples in the window
     offset_mV: 0.5               # |mean(raw)| above this is a DC offset
+    mains_hz: 50.0               # mains hum: the line frequency (60 in the Americas) ...
+    hum_fraction: 0.6            # ... holding more than this fraction of the high-passed power
   on_bad_channel: degrade        # degrade (tau_e -> 0 for that joint, event) or fault
   muscles:
     - name: biceps

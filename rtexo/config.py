@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -85,7 +86,7 @@ class Robot:
 
 @dataclass(frozen=True, kw_only=True)
 class Cycle:
-    dt: float = _f(gt=0, le=0.01)
+    dt: float = _f(ge=1e-5, le=0.01)
     duration: float = _f(gt=0, le=86400.0)
 
     @property
@@ -123,6 +124,8 @@ class Quality:
     clip_mV: float = _f(3.2, gt=0)
     clip_fraction: float = _f(0.02, gt=0, le=1)
     offset_mV: float = _f(0.5, gt=0)
+    mains_hz: float = _f(50.0, gt=0)
+    hum_fraction: float = _f(0.6, gt=0, le=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -134,7 +137,7 @@ class Muscle:
     pennation_deg: float = _f(ge=0, lt=90)
     f_M0: float = _f(gt=0)
     h: tuple[float, float, float] = _f()
-    l: float = _f(gt=0)
+    l: float = _f(gt=0.5, le=1.5)  # normalised fibre length: f_A of (8) is defined on (0.5, 1.5]
     r: float = _f()
 
 
@@ -287,6 +290,22 @@ class Config:
 _YAML_ALIASES = {"lambda": "lambda_"}  # YAML keys that are Python keywords
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading 1e-3 and 1E+6 as numbers as YAML 1.2 does (YAML 1.1, which
+    PyYAML follows, wants a dot: 1.0e-3), since people write constants that way."""
+
+
+_Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                             |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                             |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                             |[-+]?\.(?:inf|Inf|INF)
+                             |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
 def load_config(path: str | Path | None = None) -> Config:
     """Read and validate a YAML config; raises ConfigError with file, key path and expectation."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
@@ -298,7 +317,7 @@ def load_config(path: str | Path | None = None) -> Config:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(source, "", f"a readable UTF-8 text file ({exc.__class__.__name__}: {exc})") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -420,7 +439,23 @@ def _range_text(md: typing.Mapping) -> str:
     return f" {' and '.join(parts)}" if parts else ""
 
 
+# Every number of a config is a constant, gain, time or count of an arm exoskeleton: none needs
+# more than MAX_MAGNITUDE, and a positive one none less than MIN_POSITIVE. Values beyond them pass
+# a field's own range (1e308 > 0) yet overflow what is derived from them (mu_M**2, exp(...)).
+MAX_MAGNITUDE = 1e6
+MAX_INT = 2**31 - 1
+MIN_POSITIVE = 1e-9
+
+
 def _check_range(value: float, source: str, path: str, md: typing.Mapping) -> None:
+    if isinstance(value, int):
+        if abs(value) > MAX_INT:
+            raise ConfigError(source, path, f"an integer{_range_text(md)} of magnitude <= {MAX_INT}", value)
+    elif abs(value) > MAX_MAGNITUDE:
+        raise ConfigError(source, path, f"a number{_range_text(md)} of magnitude <= {MAX_MAGNITUDE:g}", value)
+    elif value != 0 and abs(value) < MIN_POSITIVE and md and (md.get("gt") == 0 or md.get("ge") == 0):
+        raise ConfigError(source, path, f"0 or a magnitude >= {MIN_POSITIVE:g}" if md.get("ge") == 0
+                          else f"a number >= {MIN_POSITIVE:g}", value)
     if not md:
         return
     bad = ((md.get("ge") is not None and value < md["ge"]) or (md.get("gt") is not None and value <= md["gt"])
@@ -447,6 +482,9 @@ def _cross_checks(cfg: Config) -> None:
             raise ConfigError(src, "emg.L_e_ratio", "0 < L_e_ratio <= 1", cfg.emg.L_e_ratio)
     if cfg.emg.highpass_hz >= cfg.emg.sample_rate / 2 or cfg.emg.lowpass_hz >= cfg.emg.sample_rate / 2:
         raise ConfigError(src, "emg.sample_rate", "more than twice the filter cut-offs", cfg.emg.sample_rate)
+    if cfg.emg.quality.mains_hz >= cfg.emg.sample_rate / 2:
+        raise ConfigError(src, "emg.quality.mains_hz", f"less than half the sample rate ({cfg.emg.sample_rate:g})",
+                          cfg.emg.quality.mains_hz)
     names = [m.name for m in cfg.emg.muscles]
     if len(set(names)) != len(names):
         raise ConfigError(src, "emg.muscles", "unique muscle names", names)

@@ -133,20 +133,19 @@ class TorqueModel:
 OK, FLAT, CLIPPING, OFFSET, LOST, HUM, LEAD_OFF = 0, 1, 2, 3, 4, 5, 6
 STATUS_NAMES = {OK: "ok", FLAT: "flat", CLIPPING: "clipping", OFFSET: "offset", LOST: "lost", HUM: "hum",
                 LEAD_OFF: "lead-off"}
-# Mains hum: a window is "hum" when the mains line carries more than this fraction of the
-# high-passed power. Rectified hum reads as muscle activity (0.05 mV of 50 Hz on a relaxed biceps
-# is +1.3 Nm of tau_e); EMG alone puts 3 % on average and at most 20 % of its power in the 4 Hz
-# around 50 Hz (synthetic and real biceps, 250-sample windows), so 0.6 leaves a wide margin.
-MAINS_HZ = 50.0
-HUM_FRACTION = 0.6
+# Mains hum (config emg.quality.mains_hz, hum_fraction): a window is "hum" when the mains line
+# carries more than hum_fraction of the high-passed power. Rectified hum reads as muscle activity
+# (0.05 mV of 50 Hz on a relaxed biceps is +1.3 Nm of tau_e); EMG alone puts 3 % on average and at
+# most 20 % of its power in the 4 Hz around 50 Hz (synthetic and real biceps, 250-sample windows),
+# so the default 0.6 leaves a wide margin.
 
 
 class QualityMonitor:
     """Per-channel signal quality over tumbling windows: flat line / lead-off (high-passed RMS too
     small), clipping (too many samples at the rail), DC offset (|mean| of the raw signal too big),
-    mains hum (the 50 Hz line, from a Goertzel recurrence on the high-passed signal, holds more than
-    HUM_FRACTION of its power; with 250 samples at 1 kHz the window is 12.5 periods and the 50 Hz
-    estimate has no leakage).
+    mains hum (the mains line, 50 or 60 Hz, from a Goertzel recurrence on the high-passed signal,
+    holds more than hum_fraction of its power; 250 samples at 1 kHz are 12.5 periods of 50 Hz and
+    15 of 60 Hz).
 
     The verdict of a window holds until the next window ends, so detection takes at most two
     windows. Clipping and offset are flagged as soon as the window so far already holds more
@@ -156,7 +155,7 @@ class QualityMonitor:
     """
 
     __slots__ = ("cfg", "n", "count", "sum_raw", "sum_sq_hp", "clipped", "clip_limit", "offset_limit",
-                 "status", "g1", "g2", "g_coef")
+                 "status", "g1", "g2", "g_coef", "hum_fraction")
 
     def __init__(self, cfg: Quality, sample_rate: float):
         self.cfg = cfg
@@ -168,7 +167,8 @@ class QualityMonitor:
         self.offset_limit = cfg.offset_mV * self.n
         self.status = OK
         self.g1 = self.g2 = 0.0
-        self.g_coef = 2.0 * math.cos(2.0 * math.pi * MAINS_HZ / sample_rate)
+        self.g_coef = 2.0 * math.cos(2.0 * math.pi * cfg.mains_hz / sample_rate)
+        self.hum_fraction = cfg.hum_fraction
 
     def step(self, raw: float, hp: float) -> int:
         self.count += 1
@@ -191,7 +191,7 @@ class QualityMonitor:
                 self.status = CLIPPING
             elif abs(self.sum_raw / n) > self.cfg.offset_mV:
                 self.status = OFFSET
-            elif mains > HUM_FRACTION * self.sum_sq_hp / n:
+            elif mains > self.hum_fraction * self.sum_sq_hp / n:
                 self.status = HUM
             elif math.sqrt(self.sum_sq_hp / n) < self.cfg.flat_rms_mV:
                 self.status = FLAT

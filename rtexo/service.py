@@ -137,7 +137,7 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
     summary = loop.stats.run_summary()
     summary.update({"mode": mode, "controller": controller, "final_state": node.state.name,
                     "fault": node.fault_reason, "frames_in": node.frames_in, "frames_bad": node.frames_bad,
-                    "frames_unknown": node.frames_unknown, "stale_inputs": node.stale_inputs,
+                    "frames_unknown": node.frames_unknown, "frames_late": node.frames_late, "stale_inputs": node.stale_inputs,
                     "send_errors": transport.send_errors, "realtime": loop.rt, "run_k0": node.run_k0,
                     "publish": tele.put_stats() if tele else None,
                     "cpu_percent": round(100.0 * cpu / wall, 2) if wall > 0 else None,

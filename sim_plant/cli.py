@@ -222,5 +222,6 @@ def cmd_run(args) -> int:
         import numpy as np
         np.save(args.latency, np.c_[np.frombuffer(service.cmd_k, dtype=np.int64).astype(float),
                                     np.frombuffer(service.cmd_t, dtype=np.float64)])
-    log(f"stopped after {service.syncs} SYNCs, {service.frames_in} frames in, {transport.frames_out} out")
+    log(f"stopped after {service.syncs} SYNCs, {service.frames_in} frames in, {transport.frames_out} out; "
+        f"longest stall {1000 * service.longest_stall_s:.1f} ms ({service.stalls_10ms} over 10 ms)")
     return 0

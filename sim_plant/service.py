@@ -36,6 +36,10 @@ class PlantService:
         self.cmd_k = array("q")
         self.cmd_t = array("d")
         self._cmd_seen = -1
+        # the longest time the loop was off its schedule (beyond the wait it asked for): a plant
+        # stalled by the host shows here, so tests can tell a host stall from a defect
+        self.longest_stall_s = 0.0
+        self.stalls_10ms = 0
 
     def _report_drives(self) -> None:
         now = self.plant.drive_states
@@ -59,7 +63,9 @@ class PlantService:
         cmds_in = set()
         cmd_ids = protocol.CMD_IDS
         while self.stop is None or not self.stop():
-            tx.wait(0.002 if advance_by is None else max(0.0, advance_by - clock()))
+            t_wait = clock()
+            timeout = 0.002 if advance_by is None else max(0.0, advance_by - t_wait)
+            tx.wait(timeout)
             for can_id, data in tx.poll():
                 self.frames_in += 1
                 if can_id == protocol.SYNC_ID:
@@ -115,4 +121,9 @@ class PlantService:
                             sink(truth)
                     if plant.drive_states != self._drive_states:
                         self._report_drives()
+            over = clock() - t_wait - timeout
+            if over > self.longest_stall_s:
+                self.longest_stall_s = over
+            if over > 0.010:
+                self.stalls_10ms += 1
         return 0

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from rtexo import emg
-from rtexo.emg import (CLIPPING, FLAT, OFFSET, OK, CausalSos, EmgPipeline, HillMuscle, TorqueModel,
+from rtexo.emg import (CLIPPING, FLAT, HUM, OFFSET, OK, CausalSos, EmgPipeline, HillMuscle, TorqueModel,
                        activation, inverse_activation)
 from sim_plant.wearers.synthetic import SyntheticWearer
 
@@ -210,3 +210,24 @@ def test_quality_detects_fault_within_two_windows(cfg, synthetic_emg, fault, ons
 
 def _names(codes) -> str:
     return ", ".join(sorted({emg.STATUS_NAMES[int(c)] for c in np.ravel(codes)}))
+
+
+@pytest.mark.parametrize("mains_hz", [50.0, 60.0])
+def test_quality_flags_hum_at_the_configured_mains_frequency_only(cfg, synthetic_emg, mains_hz):
+    """0.05 mV of hum at the configured line frequency is flagged within two windows; the same hum
+    at the other line frequency is not flagged as hum."""
+    import dataclasses
+    n = _window(cfg)
+    quality = dataclasses.replace(cfg.emg.quality, mains_hz=mains_hz)
+    c = cfg.replace(emg=dataclasses.replace(cfg.emg, quality=quality))
+    t = np.arange(len(synthetic_emg)) / cfg.emg.sample_rate
+    for line_hz, flagged in ((mains_hz, True), (110.0 - mains_hz, False)):
+        raw = synthetic_emg.copy()
+        raw[1000:, 0] += 0.05 * np.sin(2 * np.pi * line_hz * t[1000:])
+        st_ = _statuses(c, raw)
+        assert (st_[:1000] == OK).all()
+        if flagged:
+            assert (st_[1000 + 2 * n - 1:, 0] == HUM).all(), _names(st_[1000 + 2 * n - 1:, 0])
+            assert (st_[:, 1] == OK).all()
+        else:
+            assert not (st_[:, 0] == HUM).any()

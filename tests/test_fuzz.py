@@ -369,18 +369,11 @@ def test_a_yaml_integer_of_5000_digits_is_a_config_error(tmp_path):
 
 
 # valid configurations on which something after loading fails (found by the sweep below)
-KNOWN_DOWNSTREAM = {
-    ("robot.properties.mu_M", 1e-320): "bounds.derive divides by mu_M ** 2 (underflows to 0)",
-    ("robot.properties.mu_M", 1e308): "bounds.derive overflows (mu_M ** 2)",
-    ("robot.properties.k_c", 1e308): "bounds.derive overflows",
-    ("robot.properties.f_M", 1e308): "bounds.derive overflows",
-    ("impedance.B_ev", 1e308): "bounds.derive overflows (B_hv ** 2)",
-    ("controllers.jsic.K_D[0]", 1e308): "bounds.derive overflows (kappa ** 2)",
-    ("controllers.jsic.K_D[1]", 1e308): "bounds.derive overflows",
-    ("cycle.dt", 1e-320): "ControllerNode: round(seconds / dt) is infinite",
-    ("emg.muscles[0].l", 800000.0): "emg.HillMuscle: exp(10 l - 15) overflows; config allows any l > 0",
-    ("emg.muscles[1].l", 800000.0): "the same",
-}
+# Configurations the loader accepted but that failed after it (fixed: the loader now refuses them
+# with their key path): 1e308 in mu_M, k_c, f_M, B_ev and K_D overflowed bounds.derive; mu_M =
+# 1e-320 underflowed it; dt = 1e-320 made round(seconds / dt) infinite; a muscle's l > 72
+# overflowed exp(10 l - 15). None is known now.
+KNOWN_DOWNSTREAM: dict = {}
 
 
 def test_valid_mutations_derive_their_bounds_and_build_the_controller(config_sweep):
