@@ -72,6 +72,7 @@ def _run(seconds: float, tools: bool, freeze_at: float | None = None, freeze_s: 
         rec_stats = json.loads((tmp / "rec.json").read_text()) if (tmp / "rec.json").exists() else None
     out = {"exit": ctrl.returncode, "cycles": int(len(lat)), "p99_jitter_us": round(float(np.percentile(lat, 99)), 2),
            "max_jitter_us": round(float(lat.max()), 2), "overruns": loop.get("overruns"),
+           "overruns_after_cycle": loop.get("overruns_after_cycle"),
            "put": loop.get("publish"), "cpu_percent": loop.get("cpu_percent")}
     if rec_stats is not None:
         out["recorder"] = {k: rec_stats.get(k) for k in ("state", "truth", "events")}
@@ -84,7 +85,11 @@ def _run(seconds: float, tools: bool, freeze_at: float | None = None, freeze_s: 
                          "put_max_us_frozen": max((x.get("put_max_us") or 0) for x in inside) if inside else None,
                          "put_max_us_other": max((x.get("put_max_us") or 0) for x in outside) if outside else None,
                          "overruns_frozen_per_s": round(sum(x["overruns"] for x in inside) / max(1, len(inside)), 2),
-                         "overruns_other_per_s": round(sum(x["overruns"] for x in outside) / max(1, len(outside)), 2)}
+                         "overruns_other_per_s": round(sum(x["overruns"] for x in outside) / max(1, len(outside)), 2),
+                         # attributable: the loop was still in its after-command work (telemetry,
+                         # recording, statistics) when the next cycle was due
+                         "overruns_after_cycle_frozen": sum(x.get("overruns_after_cycle", 0) for x in inside),
+                         "overruns_after_cycle_other": sum(x.get("overruns_after_cycle", 0) for x in outside)}
     return out
 
 
@@ -100,7 +105,8 @@ def main(argv=None) -> int:
            "telemetry.jitter_ratio_attached_to_alone": round(attached["p99_jitter_us"] / alone["p99_jitter_us"], 3),
            "telemetry.put_p99_us": (attached.get("put") or {}).get("p99_us"),
            "telemetry.lost_samples": ((attached.get("recorder") or {}).get("state") or {}).get("lost"),
-           "telemetry.put_max_us_during_freeze": (frozen.get("freeze") or {}).get("put_max_us_frozen")}
+           "telemetry.put_max_us_during_freeze": (frozen.get("freeze") or {}).get("put_max_us_frozen"),
+           "telemetry.overruns_attributable_during_freeze": (frozen.get("freeze") or {}).get("overruns_after_cycle_frozen")}
     print(json.dumps(res, indent=2))
     return 0
 

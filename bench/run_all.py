@@ -84,13 +84,14 @@ def realtime_run(seconds: float) -> dict:
         lat = np.load(tmp / "loop.json.latency.npy") * 1e6
         sync = np.load(tmp / "loop.json.sync.npy")
         cmd = np.load(tmp / "cmd.npy")
-    sent = dict(zip(sync[:, 0].astype(int), sync[:, 1]))
-    s2a = np.array([t - sent[int(k)] for k, t in cmd if int(k) in sent]) * 1e6
+    from bench_latency import split
+    parts = split(sync, cmd)
     return {"cycles": int(len(lat)), "p99_jitter_us": pct(lat, 99), "p999_jitter_us": pct(lat, 99.9),
             "max_jitter_us": round(float(lat.max()), 2), "late_500us_per_10k": round(float((lat > 500).sum()) * 1e4 / len(lat), 2),
             "cpu_percent": loop.get("cpu_percent"), "overruns": loop.get("overruns"), "skipped": loop.get("skipped"),
             "stale_cycles": loop.get("stale_cycles"), "realtime": loop.get("realtime"),
-            "latency_p50_us": pct(s2a, 50), "latency_p99_us": pct(s2a, 99),
+            "latency_p50_us": parts["total"]["p50_us"], "latency_p99_us": parts["total"]["p99_us"],
+            "latency_parts": {name: parts[name] for name in ("answers", "compute", "delivery")},
             "put_p99_us": (loop.get("publish") or {}).get("p99_us"), "put_max_us": (loop.get("publish") or {}).get("max_us"),
             "period_us": loop.get("period_us")}
 

@@ -63,6 +63,9 @@ timing:
   cpu_affinity: null             # e.g. [1]; null leaves the affinity alone
   mlockall: true
   spin_s: 0.0001                 # busy-wait this much before a deadline, only under SCHED_FIFO
+  collect_spin: true             # poll the bus for the cycle's answers instead of sleeping in
+                                 # select(), only under SCHED_FIFO (waking a halted vCPU costs
+                                 # ~70 us a hop on this KVM guest; docs/timing.md)
 
 # The emulated CiA 402 drives (sim_plant)
 drives:
@@ -79,6 +82,10 @@ plant:
   # RK4 sub-steps per 1 ms cycle (choice: 1; 2 or 4 sub-steps change q by at most 8e-6 rad over
   # the paper run, a few position quanta of the state frame, and |xi| not at all to 1e-5)
   substeps: 1
+  # sim-plant busy-polls the bus while frames are due (from just before each SYNC until it is in,
+  # and from its answer until the commands are in): real drives answer in hardware, not after an
+  # OS wake-up. Realtime mode under SCHED_FIFO only; ~30 % of a core (docs/timing.md)
+  spin_poll: true
 
 impedance:
   # (14) F(s) = [H_E s^2 + D_E s + K_E]^-1. Joint 2 is the paper's; joint 1 (choice) copies it:

@@ -105,6 +105,7 @@ class Plant:
     initial_dq: Pair = _f()
     substeps: int = _f(2, ge=1, le=100)
     theta: tuple[float, ...] | None = _f(None, length=7)
+    spin_poll: bool = True       # busy-poll the bus while frames are due (realtime, SCHED_FIFO only)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -255,6 +256,7 @@ class Timing:
     cpu_affinity: tuple[int, ...] | None = None
     mlockall: bool = True
     spin_s: float = _f(0.0001, ge=0, lt=0.001)
+    collect_spin: bool = True    # busy-poll the bus in the collect window (SCHED_FIFO only)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -30,6 +30,7 @@ class Window:
     latency: list = field(default_factory=list)
     compute: list = field(default_factory=list)
     overruns: int = 0
+    overruns_after_cycle: int = 0
     skipped: int = 0
     stale: int = 0
     frames_in: int = 0
@@ -55,9 +56,15 @@ class LoopStats:
         self.compute = array("d")
         self.window = Window()
         self.overruns = self.skipped = self.stale = 0
+        # overruns the loop caused itself: the previous cycle's work after its commands
+        # (telemetry, recording, statistics) still ran when this cycle was due. The rest are
+        # late wake-ups from sleep (the scheduler, the host).
+        self.overruns_after_cycle = 0
         self.cycles = 0
-        self.sync_k = array("q")          # cycle and monotonic time of every SYNC sent (latency)
-        self.sync_t = array("d")
+        self.sync_k = array("q")          # cycle and monotonic time of every SYNC sent (latency),
+        self.sync_t = array("d")          # of its answers complete (or the collect window closed)
+        self.answers_t = array("d")       # and of its commands sent
+        self.commands_t = array("d")
 
     def add(self, period: float | None, latency: float, compute: float) -> None:
         self.cycles += 1
@@ -78,16 +85,16 @@ class LoopStats:
         us = lambda d: {k: (None if v is None else round(v * 1e6, 2)) for k, v in d.items()}  # noqa: E731
         return {"cycles": len(w.latency), "period_us": us(_summary(w.period)),
                 "latency_us": us(_summary(w.latency)), "compute_us": us(_summary(w.compute)),
-                "overruns": w.overruns, "skipped": w.skipped, "stale": w.stale,
-                "frames_in": w.frames_in, "frames_out": w.frames_out}
+                "overruns": w.overruns, "overruns_after_cycle": w.overruns_after_cycle, "skipped": w.skipped,
+                "stale": w.stale, "frames_in": w.frames_in, "frames_out": w.frames_out}
 
     def run_summary(self) -> dict:
         us = lambda d: {k: (None if v is None else round(v * 1e6, 2)) for k, v in d.items()}  # noqa: E731
         late = sum(1 for v in self.latency if v > 500e-6)
         return {"cycles": self.cycles, "period_us": us(_summary(list(self.period))),
                 "latency_us": us(_summary(list(self.latency))), "compute_us": us(_summary(list(self.compute))),
-                "overruns": self.overruns, "skipped": self.skipped, "stale_cycles": self.stale,
-                "late_500us": late}
+                "overruns": self.overruns, "overruns_after_cycle": self.overruns_after_cycle,
+                "skipped": self.skipped, "stale_cycles": self.stale, "late_500us": late}
 
 
 def configure_realtime(cfg: Config, log) -> dict:
@@ -224,10 +231,14 @@ class ControllerLoop:
         node, tx, stats, dt = self.node, self.tx, self.stats, self.dt
         collect = self.cfg.timing.collect_window_s
         spin = self.cfg.timing.spin_s if self.rt["sched_fifo"] else 0.0
+        # poll the bus while the answers are due rather than sleep in select(): waking a halted
+        # vCPU costs a KVM guest without halt-polling ~70 us a hop (docs/timing.md)
+        poll_only = self.cfg.timing.collect_spin and self.rt["sched_fifo"]
         clock = time.monotonic
         t0 = clock() + 0.01
         k = 0
         last_sync = None
+        commands_out = ended = 0.0            # the previous cycle: commands sent, work done
         while True:
             deadline = t0 + k * dt
             now = clock()
@@ -238,6 +249,9 @@ class ControllerLoop:
             now = clock()
             late = now - deadline
             if late > dt:                                    # skip, never burst
+                if commands_out <= deadline + dt < ended:    # still busy after the commands
+                    stats.overruns_after_cycle += 1
+                    stats.window.overruns_after_cycle += 1
                 missed = int(late // dt)
                 k += missed
                 stats.skipped += missed
@@ -264,14 +278,19 @@ class ControllerLoop:
                 left = until - clock()
                 if left <= 0:
                     break
-                tx.wait(left)
+                if not poll_only:
+                    tx.wait(left)
             c0 = clock()
             frames, sample = node.cycle(k)
             for can_id, data in frames:
                 tx.send(can_id, data)
             c1 = clock()                      # compute: frames in -> commands on the bus
+            if len(stats.commands_t) < len(stats.sync_t):
+                stats.answers_t.append(c0)
+                stats.commands_t.append(c1)
             if self._after_cycle(sample, frames, n_in, period, late, c1 - c0):
                 return k
+            commands_out, ended = c1, clock()
             k += 1
 
     def _run_lockstep(self) -> int:

@@ -199,8 +199,9 @@ def cmd_run(args) -> int:
     transport = Transport(bus)
     service = PlantService(cfg, plant, transport, args.mode, truth_sink=sink, log=log, stop=lambda: stop["now"])
     # the plant stands in for hardware: give it the realtime treatment too, one priority below
-    configure_realtime(cfg.replace(timing=dataclasses.replace(
+    rt = configure_realtime(cfg.replace(timing=dataclasses.replace(
         cfg.timing, sched_fifo_priority=max(0, cfg.timing.sched_fifo_priority - 1), mlockall=False)), log)
+    service.spin = bool(cfg.plant.spin_poll and rt["sched_fifo"] and args.mode == "realtime")
     log(f"ready on {interface}:{channel} ({spec}; drives {', '.join(str(n) for n in (1, 2))}, EMG node 3)"
         + (f", faults {args.faults}" if args.faults else "")
         + (f", EMG faults {args.emg_fault}" if args.emg_fault else "")

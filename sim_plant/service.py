@@ -16,6 +16,10 @@ from rtexo.transport import Transport
 from sim_plant.node import PlantNode
 
 
+SPIN_COMMANDS_S = 0.0005   # after an answer: poll this long for its commands, then block
+SPIN_LATE_S = 0.0003       # poll this long past the SYNC's due time, then block
+
+
 class PlantService:
     def __init__(self, cfg: Config, plant: PlantNode, transport: Transport, mode: str = "realtime",
                  truth_sink=None, log=print, stop=None):
@@ -40,6 +44,10 @@ class PlantService:
         # stalled by the host shows here, so tests can tell a host stall from a defect
         self.longest_stall_s = 0.0
         self.stalls_10ms = 0
+        # busy-poll around the frames' due times (realtime mode under SCHED_FIFO, config
+        # plant.spin_poll); set by the caller once it knows the scheduling it got
+        self.spin = False
+        self.spin_lead_s = 0.00015
 
     def _report_drives(self) -> None:
         now = self.plant.drive_states
@@ -57,15 +65,29 @@ class PlantService:
         plant, tx, sink = self.plant, self.tx, self.truth_sink
         self._send(plant.boot())
         clock = time.monotonic
+        dt = self.dt
         last_sync = None
         free_from = None          # wall time the free-running clock counts from
         advance_by = None         # after an answer: integrate once the commands are in, or by then
         cmds_in = set()
         cmd_ids = protocol.CMD_IDS
+        pending = None            # the last answer's truth: handed to the sink once the arm advanced
+        spin, lead = self.spin, self.spin_lead_s
         while self.stop is None or not self.stop():
             t_wait = clock()
             timeout = 0.002 if advance_by is None else max(0.0, advance_by - t_wait)
-            tx.wait(timeout)
+            if spin and last_sync is not None and free_from is None:
+                # busy-poll while frames are due: from just before the next SYNC until it is in,
+                # and from an answer until its commands are in (real drives answer in hardware;
+                # a blocking wait adds the VM's wake-up of a halted vCPU, ~70 us, to each hop)
+                if advance_by is not None:
+                    timeout = 0.0 if t_wait < last_sync + SPIN_COMMANDS_S else timeout
+                elif t_wait < last_sync + dt - lead:
+                    timeout = min(timeout, last_sync + dt - lead - t_wait)
+                elif t_wait < last_sync + dt + SPIN_LATE_S:
+                    timeout = 0.0
+            if timeout > 0.0:
+                tx.wait(timeout)
             for can_id, data in tx.poll():
                 self.frames_in += 1
                 if can_id == protocol.SYNC_ID:
@@ -85,8 +107,9 @@ class PlantService:
                     self.syncs += 1
                     last_sync = clock()
                     free_from = None
-                    if truth is not None and sink is not None:
-                        sink(truth)
+                    if pending is not None and sink is not None:
+                        sink(pending)
+                    pending = truth
                     if plant.drive_states != self._drive_states:
                         self._report_drives()
                 else:
@@ -104,26 +127,31 @@ class PlantService:
             if advance_by is not None and clock() >= advance_by:
                 plant.advance()
                 advance_by = None
-            if last_sync is None:
-                continue
-            now = clock()
-            if now - last_sync > self.silence_s:
-                if free_from is None:
-                    free_from = last_sync + self.dt
-                    self.log(f"no SYNC for {1000 * (now - last_sync):.0f} ms: the plant runs on its own clock")
-                n = int((now - free_from) / self.dt)
-                if n > 0:
-                    frames, truths = plant.run_without_sync(n)
-                    free_from += n * self.dt
-                    self._send(frames)
-                    if sink is not None:
-                        for truth in truths:
-                            sink(truth)
-                    if plant.drive_states != self._drive_states:
-                        self._report_drives()
+            if advance_by is None and pending is not None:
+                if sink is not None:           # in the slack: the commands are in, the arm advanced
+                    sink(pending)
+                pending = None
+            if last_sync is not None:
+                now = clock()
+                if now - last_sync > self.silence_s:
+                    if free_from is None:
+                        free_from = last_sync + dt
+                        self.log(f"no SYNC for {1000 * (now - last_sync):.0f} ms: the plant runs on its own clock")
+                    n = int((now - free_from) / dt)
+                    if n > 0:
+                        frames, truths = plant.run_without_sync(n)
+                        free_from += n * dt
+                        self._send(frames)
+                        if sink is not None:
+                            for truth in truths:
+                                sink(truth)
+                        if plant.drive_states != self._drive_states:
+                            self._report_drives()
             over = clock() - t_wait - timeout
             if over > self.longest_stall_s:
                 self.longest_stall_s = over
             if over > 0.010:
                 self.stalls_10ms += 1
+        if pending is not None and sink is not None:
+            sink(pending)
         return 0

@@ -30,6 +30,8 @@ from rtexo.buses.faulty import FaultInjector, FaultSpec, FaultSpecError, FaultyB
 from rtexo.buses.udp_loopback import _HEADER, UdpLoopbackBus
 from rtexo.transport import Transport
 
+pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+
 REPO = Path(__file__).resolve().parents[1]
 GROUP = "239.74.163.2"
 _rng = random.SystemRandom()

@@ -43,6 +43,8 @@ from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS
 from rtexo.node import State
 from rtexo.recording import TruncatedRecordingError, read_run, read_sample_log
 
+pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 CFG = load_config()
@@ -190,7 +192,7 @@ def rides_out_host_stalls(test):
         _STALLS.clear()
         try:
             return test(*args, **kwargs)
-        except AssertionError:
+        except Exception:                 # an assertion, or e.g. an empty selection after a stall
             stalled = max(_STALLS, default=0.0)
             if stalled < HOST_STALL_MS:
                 raise

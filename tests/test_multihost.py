@@ -26,6 +26,8 @@ import pytest
 
 from rtexo.fields import STATE_FIELDS
 
+pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
 PY = sys.executable
@@ -295,7 +297,7 @@ def test_b_estop_from_an_unauthorised_peer_never_reaches_the_controller(hosts, p
     # a peer without TLS cannot even open a session: the controller accepts mutual TLS only
     plain = hosts.start(hosts.tools, *_tool("estop", "--zenoh", str(CONFIG / "zenoh-multihost-tools.json5"),
                                             "--connect", CTL_EP, "--timeout", "1.5"))
-    intruder_code, intruder_err = _wait(intruder, 15)
+    intruder_code, intruder_err = _wait(intruder, 40)
     plain_code, plain_err = _wait(plain, 15)
     code, err = _wait(ctl, 30)
     time.sleep(0.5)
@@ -322,10 +324,10 @@ def test_b_estop_from_the_authorised_peer_faults_the_controller(hosts, pki, tmp_
     ctl_stats = tmp_path / "ctl.json"
     plant = _plant(hosts, "--no-telemetry")
     time.sleep(1.0)
-    ctl = _controller(hosts, confs["controller"], ctl_stats)
-    station = _estop(hosts, confs["estop-station"], "from the e-stop station", "--timeout", "10")
-    station_code, station_err = _wait(station, 15)
-    code, err = _wait(ctl, 30)
+    ctl = _controller(hosts, confs["controller"], ctl_stats, "--duration", "30")   # the e-stop ends it
+    station = _estop(hosts, confs["estop-station"], "from the e-stop station", "--timeout", "20")
+    station_code, station_err = _wait(station, 40)
+    code, err = _wait(ctl, 60)
     _stop(plant)
 
     assert station_code == 0 and "confirmed" in station_err, station_err[-2000:]

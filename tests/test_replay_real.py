@@ -22,7 +22,8 @@ DT = CFG.cycle.dt
 WINDOW = int(round(CFG.emg.quality.window_s * CFG.emg.sample_rate))
 RAIL = 3.2767                     # the EMG frame's rail (mV); quality.clip_mV = 3.2 sits below it
 
-pytestmark = pytest.mark.skipif(not CSV.exists(), reason=f"{CSV} is not here (the shared data folder)")
+pytestmark = [pytest.mark.skipif(not CSV.exists(), reason=f"{CSV} is not here (the shared data folder)"),
+              pytest.mark.realtime]   # conftest: run once more after a failure during a host stall
 
 
 def _assert_estimate_bounded(tau_e1, tau_e2) -> None:

@@ -18,6 +18,8 @@ from rtexo.config import load_config
 from rtexo.node import State
 from rtexo.recording import read_run
 
+pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 
@@ -49,6 +51,19 @@ def _plant(channel: str, *extra) -> subprocess.Popen:
 
 def _controller(channel: str, *extra) -> subprocess.Popen:
     return _spawn("-m", "rtexo", "run", "--bus", channel, "--zenoh-listen", _zenoh(), *extra)
+
+
+def _running(ctrl: subprocess.Popen, timeout: float = 30) -> None:
+    """Read the controller's log until it is RUNNING (start-up takes longer on a busy host)."""
+    deadline = time.monotonic() + timeout
+    seen = []
+    for line in iter(ctrl.stderr.readline, ""):
+        seen.append(line)
+        if "-> RUNNING" in line:
+            return
+        if time.monotonic() > deadline:
+            break
+    raise AssertionError("the controller never got to RUNNING:\n" + "".join(seen[-30:]))
 
 
 def _stop(p: subprocess.Popen, sig=signal.SIGTERM, timeout=10) -> int:
@@ -144,7 +159,8 @@ def test_killed_plant_faults_the_controller_which_exits_1(tmp_path):
     plant = _plant(ch)
     ctrl = _controller(ch, "--record", str(tmp_path / "c.mcap"))
     try:
-        time.sleep(2.0)
+        _running(ctrl)
+        time.sleep(1.0)
         assert ctrl.poll() is None
         plant.kill()
         t_kill = time.monotonic()
@@ -172,7 +188,8 @@ def test_killed_controller_makes_every_drive_quick_stop(tmp_path):
     plant = _plant(ch, "--truth", str(tmp_path / "truth.mcap"))
     ctrl = _controller(ch)
     try:
-        time.sleep(2.0)
+        _running(ctrl)
+        time.sleep(1.0)
         assert ctrl.poll() is None
         ctrl.kill()
         time.sleep(1.5)
@@ -204,7 +221,8 @@ def test_sigterm_stops_the_controller_gracefully(tmp_path):
     plant = _plant(ch)
     ctrl = _controller(ch, "--record", str(tmp_path / "c.mcap"))
     try:
-        time.sleep(1.5)
+        _running(ctrl)
+        time.sleep(0.5)
         code = _stop(ctrl)
         plant_code = _stop(plant)
     finally:
@@ -213,7 +231,8 @@ def test_sigterm_stops_the_controller_gracefully(tmp_path):
     assert code == 0 and plant_code == 0
     r = read_run(tmp_path / "c.mcap")
     assert r.column("state")[-1] == int(State.STOPPED)
-    assert (r.column("state") == int(State.STOPPING)).sum() >= 150        # the hold before the brakes
+    hold = r.column("k")[r.column("state") == int(State.STOPPING)]     # the hold before the brakes,
+    assert len(hold) and hold[-1] - hold[0] + 1 >= 195                     # in cycles (0.2 s)
 
 
 @pytest.mark.parametrize("faults", ["corrupt=0.05,dup=0.05,reorder=0.02,seed=3", "babble=300,seed=5"])

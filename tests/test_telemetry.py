@@ -15,6 +15,8 @@ import pytest
 from rtexo import telemetry
 from rtexo.fields import STATE_FIELDS
 
+pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 
@@ -89,7 +91,10 @@ def test_state_is_published_every_cycle_and_estop_faults_within_5ms(tmp_path):
             session.declare_subscriber(keys["timing"], lambda s: got.__setitem__("timing", got["timing"] + 1)),
             session.declare_subscriber(keys["event"], lambda s: got["events"].append(json.loads(bytes(s.payload.to_bytes()))))]
     try:
-        time.sleep(3.0)
+        deadline = time.monotonic() + 30       # the controller starts and the tools connect
+        while time.monotonic() < deadline and ctrl.poll() is None and not (
+                len(got["seqs"]) > 2500 and got["truth"] > 2500 and got["timing"] >= 2):
+            time.sleep(0.05)
         # only the e-stop key is a command: anything else under cmd/ is ignored
         session.put("rtexo/paper2dof/cmd/reset", b"please")
         session.put("rtexo/paper2dof/cmd/torque", b"200")

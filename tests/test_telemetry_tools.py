@@ -26,6 +26,8 @@ from rtexo.telemetry import (CONFIG_DIR, KIND_STATE, KIND_TRUTH, BatchPublisher,
 from tools.recorder import RotatingRecording, SequenceCount
 from tools.telemetry import main as telemetry
 
+pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+
 REPO = Path(__file__).resolve().parents[1]
 ROBOT = "paper2dof"
 TOOL = [sys.executable, "-m", "tools.telemetry"]

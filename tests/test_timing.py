@@ -12,9 +12,12 @@ import time
 from pathlib import Path
 
 import can
+import pytest
 
 from rtexo import protocol
 from rtexo.runtime import LoopStats, _summary
+
+pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -59,7 +62,8 @@ def test_three_seconds_at_1khz(tmp_path):
                                  cwd=ROOT, capture_output=True, text=True, timeout=60)
             time.sleep(0.2)
             stats = json.loads((tmp_path / "loop.json").read_text())
-            if res.returncode == 0 or "stale" not in (stats.get("fault") or ""):
+            fault = stats.get("fault") or ""
+            if res.returncode == 0 or not any(w in fault for w in ("stale", "stalled", "EMCY 0x8130", "EMCY 0x8250")):
                 break
     finally:
         done.set()

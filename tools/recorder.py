@@ -23,6 +23,8 @@ from rtexo.telemetry import KIND_STATE, KIND_TRUTH, decode_batch, keys, session_
 # full FIFO stalls zenoh's receive thread and then the publishers drop. 8192 messages ride out a
 # 40 s stall (about 25 MB at most).
 FIFO_CAPACITY = 8192
+DRAIN_QUIET_S = 0.3     # after SIGINT/SIGTERM: record until the stream is quiet this long,
+DRAIN_MAX_S = 2.0       # or this long at most
 IDLE_SLEEP_S = 0.005          # poll period when the FIFO is empty (a batch comes every 10 ms)
 PROGRESS_S = 5.0
 
@@ -226,6 +228,19 @@ def record(out: Path, robot: str, *, connect: list[str] | None = None, zenoh_con
             received += 1
             if received == 1 and not quiet:
                 log(f"receiving on {sample.key_expr}")
+        # batches still on their way when the stop came (the publishers just exited, a stalled
+        # host): keep taking them until the stream has been quiet DRAIN_QUIET_S, DRAIN_MAX_S at
+        # most; a second signal ends at once
+        signals, quiet_since, drain_end = len(stop), time.monotonic(), time.monotonic() + DRAIN_MAX_S
+        while len(stop) == signals and time.monotonic() < drain_end:
+            sample = receiver.try_recv()
+            if sample is None:
+                if time.monotonic() - quiet_since >= DRAIN_QUIET_S:
+                    break
+                time.sleep(IDLE_SLEEP_S)
+                continue
+            recorder.take(sample)
+            quiet_since = time.monotonic()
         # what zenoh has already handed over is part of the run; the closed, empty FIFO raises
         subscriber.undeclare()
         try:
