@@ -11,7 +11,9 @@ Definitions (all microseconds):
   500 us, per 10 000.
 - compute: one cycle of the controller node (frames in decoded, EMG pipeline, impedance filter,
   law, clamp, frames out encoded), measured in-process without a bus.
-- latency: SYNC(k) sent by the controller -> torque command for k received by the plant.
+- latency: SYNC(k) sent by the controller -> torque command for k received by the plant;
+  latency.parts splits it (bench_latency.split); anchors: the no-work echo sleeping in select()
+  and polling under SCHED_FIFO (rtexo's own setting, docs/timing.md "Polling").
 - telemetry.put_p99_us: zenoh put() of a state batch, inside the loop.
 """
 from __future__ import annotations
@@ -37,10 +39,7 @@ def pct(a, q):
     return round(float(np.percentile(a, q)), 2) if len(a) else None
 
 
-def cyclictest(seconds: float) -> dict:
-    exe = shutil.which("cyclictest")
-    if exe is None:
-        return {"error": "cyclictest not installed (apt-get install rt-tests)"}
+def _cyclictest_hist(exe: str, seconds: float) -> tuple[np.ndarray, int]:
     loops = int(seconds * 1000)
     res = subprocess.run([exe, "-m", "-p", "80", "-i", "1000", "-l", str(loops), "-q", "-h", "20000"],
                          capture_output=True, text=True, timeout=seconds + 60)
@@ -54,13 +53,26 @@ def cyclictest(seconds: float) -> dict:
         parts = line.split()
         if len(parts) >= 2 and parts[0].isdigit():
             hist[int(parts[0])] += int(parts[1])
+    return hist, overflows
+
+
+def cyclictest(seconds: float, then=None) -> tuple[dict, object]:
+    """cyclictest -m -p 80 at 1 kHz for ``seconds`` in two halves, bracketing ``then()`` (the loop
+    under test) so both sample the same stretch of this host's noise. -> (figures, then's result)"""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return {"error": "cyclictest not installed (apt-get install rt-tests)"}, then() if then else None
+    hist, overflows = _cyclictest_hist(exe, seconds / 2)
+    between = then() if then else None
+    h2, o2 = _cyclictest_hist(exe, seconds / 2)
+    hist, overflows = hist + h2, overflows + o2
     n = int(hist.sum()) + overflows
     cdf = np.cumsum(hist) / max(n, 1)
     q = lambda p: int(np.searchsorted(cdf, p))  # noqa: E731
     mx = max((i for i in range(len(hist)) if hist[i]), default=0)
     late = int(hist[500:].sum()) + overflows
     return {"cycles": n, "p99_us": q(0.99), "p999_us": q(0.999), "max_us": mx if not overflows else ">20000",
-            "late_500us_per_10k": round(late * 1e4 / max(n, 1), 2)}
+            "late_500us_per_10k": round(late * 1e4 / max(n, 1), 2)}, between
 
 
 def realtime_run(seconds: float) -> dict:
@@ -89,6 +101,7 @@ def realtime_run(seconds: float) -> dict:
     return {"cycles": int(len(lat)), "p99_jitter_us": pct(lat, 99), "p999_jitter_us": pct(lat, 99.9),
             "max_jitter_us": round(float(lat.max()), 2), "late_500us_per_10k": round(float((lat > 500).sum()) * 1e4 / len(lat), 2),
             "cpu_percent": loop.get("cpu_percent"), "overruns": loop.get("overruns"), "skipped": loop.get("skipped"),
+            "overruns_after_cycle": loop.get("overruns_after_cycle"),
             "stale_cycles": loop.get("stale_cycles"), "realtime": loop.get("realtime"),
             "latency_p50_us": parts["total"]["p50_us"], "latency_p99_us": parts["total"]["p99_us"],
             "latency_parts": {name: parts[name] for name in ("answers", "compute", "delivery")},
@@ -135,15 +148,18 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "bench"))
     args = ap.parse_args(argv)
     rt_s = 600.0 if args.long else 30.0
-    ct_s = 600.0 if args.long else 20.0
+    ct_s = 600.0 if args.long else 30.0
     t_all = time.monotonic()
-    print(f"bench: cyclictest {ct_s:g} s ...", file=sys.stderr, flush=True)
-    ct = cyclictest(ct_s)
-    print(f"bench: rtexo realtime loop {rt_s:g} s (plant + controller, telemetry on) ...", file=sys.stderr, flush=True)
-    rt = realtime_run(rt_s)
-    print("bench: latency anchor (no-work echo) 10 s ...", file=sys.stderr, flush=True)
+    def loop_run():
+        print(f"bench: rtexo realtime loop {rt_s:g} s (plant + controller, telemetry on) ...", file=sys.stderr,
+              flush=True)
+        return realtime_run(rt_s)
+    print(f"bench: cyclictest {ct_s / 2:g} s, the loop, cyclictest {ct_s / 2:g} s ...", file=sys.stderr, flush=True)
+    ct, rt = cyclictest(ct_s, then=loop_run)
+    print("bench: latency anchors (no-work echo, sleeping and polling) 2 x 10 s ...", file=sys.stderr, flush=True)
     from bench_latency import anchor
     an = anchor(10.0)
+    an_spin = anchor(10.0, spin=True)
     print("bench: compute per cycle ...", file=sys.stderr, flush=True)
     cp = compute()
     print("bench: simulation vs naive numpy ...", file=sys.stderr, flush=True)
@@ -170,6 +186,9 @@ def main(argv=None) -> int:
         "compute.p50_us": cp["p50_us"], "compute.p99_us": cp["p99_us"], "compute.max_us": cp["max_us"],
         "latency.p50_us": rt.get("latency_p50_us"), "latency.p99_us": rt.get("latency_p99_us"),
         "latency.anchor_p50_us": an["p50_us"], "latency.anchor_p99_us": an["p99_us"],
+        "latency.anchor_spin_p50_us": an_spin["p50_us"], "latency.anchor_spin_p99_us": an_spin["p99_us"],
+        "latency.parts": rt.get("latency_parts"),
+        "loop.overruns_after_cycle": rt.get("overruns_after_cycle"),
         "simulate.seconds": sim["simulate.seconds"], "simulate.naive_seconds": sim["simulate.naive_seconds"],
         "simulate.speedup_vs_naive": sim["simulate.speedup_vs_naive"],
         "simulate.naive_core_seconds": sim["simulate.naive_core_seconds"],

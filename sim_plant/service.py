@@ -47,7 +47,7 @@ class PlantService:
         # busy-poll around the frames' due times (realtime mode under SCHED_FIFO, config
         # plant.spin_poll); set by the caller once it knows the scheduling it got
         self.spin = False
-        self.spin_lead_s = 0.00015
+        self.spin_lead_s = 0.0002
 
     def _report_drives(self) -> None:
         now = self.plant.drive_states
@@ -72,6 +72,7 @@ class PlantService:
         cmds_in = set()
         cmd_ids = protocol.CMD_IDS
         pending = None            # the last answer's truth: handed to the sink once the arm advanced
+        sync_rx = 0.0             # when the last SYNC came in
         spin, lead = self.spin, self.spin_lead_s
         while self.stop is None or not self.stop():
             t_wait = clock()
@@ -80,17 +81,20 @@ class PlantService:
                 # busy-poll while frames are due: from just before the next SYNC until it is in,
                 # and from an answer until its commands are in (real drives answer in hardware;
                 # a blocking wait adds the VM's wake-up of a halted vCPU, ~70 us, to each hop)
+                # (the next SYNC is due a period after this one arrived: the master's deadlines are
+                # absolute, and a SYNC that arrived while the plant slept is late by less than lead)
                 if advance_by is not None:
-                    timeout = 0.0 if t_wait < last_sync + SPIN_COMMANDS_S else timeout
-                elif t_wait < last_sync + dt - lead:
-                    timeout = min(timeout, last_sync + dt - lead - t_wait)
-                elif t_wait < last_sync + dt + SPIN_LATE_S:
+                    timeout = 0.0 if t_wait < sync_rx + SPIN_COMMANDS_S else timeout
+                elif t_wait < sync_rx + dt - lead:
+                    timeout = min(timeout, sync_rx + dt - lead - t_wait)
+                elif t_wait < sync_rx + dt + SPIN_LATE_S:
                     timeout = 0.0
             if timeout > 0.0:
                 tx.wait(timeout)
             for can_id, data in tx.poll():
                 self.frames_in += 1
                 if can_id == protocol.SYNC_ID:
+                    sync_rx = clock()
                     counter = protocol.decode_sync(data)
                     if counter is None:
                         self.bad_syncs += 1

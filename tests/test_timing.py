@@ -82,3 +82,40 @@ def test_three_seconds_at_1khz(tmp_path):
     assert abs(stats["period_us"]["mean"] - 1000.0) <= 10.0                 # within 1 %
     assert stats["overruns"] < 0.02 * cycles                                # under 2 %
     assert cycles >= 3000
+
+
+def test_overruns_the_loop_causes_after_its_commands_are_counted_apart():
+    """A sample sink that takes 3 ms in three cycles (as a blocked telemetry put would) makes
+    three overruns the loop caused itself after its commands went out: counted in
+    overruns_after_cycle, apart from the wake-ups that come late from sleep."""
+    from rtexo.buses import open_bus
+    from rtexo.config import load_config
+    from rtexo.node import ControllerNode
+    from rtexo.runtime import ControllerLoop
+    from rtexo.service import controller_mvc_from_config
+    from rtexo.transport import Transport
+    port = random.randint(20000, 59999)
+    plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--bus", f"udp_loopback:239.74.163.2:{port}",
+                              "--quiet", "--no-telemetry"], cwd=ROOT, stderr=subprocess.DEVNULL)
+    cfg = load_config()
+    node = ControllerNode(cfg, "jsic", controller_mvc_from_config(cfg), duration=2.0)
+    transport = Transport(open_bus("udp_loopback", f"239.74.163.2:{port}"))
+    samples = [0]
+
+    def sink(sample):
+        samples[0] += 1
+        if samples[0] in (500, 1000, 1500):
+            time.sleep(0.003)
+
+    try:
+        time.sleep(1.0)
+        loop = ControllerLoop(cfg, node, transport, "realtime", sink=sink, log=lambda message: None)
+        code = loop.run()
+    finally:
+        transport.close()
+        plant.terminate()
+        plant.wait(timeout=10)
+    assert code == 0, node.fault_reason
+    s = loop.stats
+    assert s.overruns >= 3 and s.skipped >= 6                    # each 3 ms skips two or three cycles
+    assert 3 <= s.overruns_after_cycle <= 4, (s.overruns_after_cycle, s.overruns)
