@@ -471,16 +471,19 @@ def _loop_markdown(loop: dict) -> list[str]:
     L.append(f"{loop.get('mode', '')} loop, {loop.get('cycles')} cycles; SCHED_FIFO "
              f"{'yes' if rt.get('sched_fifo') else 'no'}, mlockall {'yes' if rt.get('mlockall') else 'no'}, "
              f"CPU affinity {rt.get('affinity') or 'not set'}.")
-    L += ["", "| quantity | min | mean | p99 | max |", "| --- | --- | --- | --- | --- |"]
+    L += ["", "| quantity | min | mean | p50 | p99 | max |", "| --- | --- | --- | --- | --- | --- |"]
     for key, name in (("period_us", "period (us)"), ("latency_us", "wake-up latency (us)"),
                       ("compute_us", "compute per cycle (us)")):
         d = loop.get(key) or {}
-        L.append(f"| {name} | " + " | ".join(_num(d.get(q)) for q in ("min", "mean", "p99", "max")) + " |")
+        L.append(f"| {name} | " + " | ".join(_num(d.get(q)) for q in ("min", "mean", "p50", "p99", "max")) + " |")
     L += ["", "| counter | value |", "| --- | --- |"]
-    for key, name in (("overruns", "overruns (late by more than a period)"), ("skipped", "skipped cycles"),
+    for key, name in (("overruns", "overruns (late by more than a period)"),
+                      ("overruns_after_cycle", "of which the loop was still busy after its commands"),
+                      ("skipped", "skipped cycles"),
                       ("late_500us", "wake-ups later than 500 us"), ("stale_cycles", "cycles with stale feedback"),
                       ("frames_in", "frames in"), ("frames_bad", "malformed frames dropped"),
-                      ("frames_unknown", "frames with unknown ids"), ("send_errors", "send errors"),
+                      ("frames_unknown", "frames with unknown ids"),
+                      ("frames_late", "frames answering an earlier SYNC"), ("send_errors", "send errors"),
                       ("final_state", "final state"), ("fault", "fault")):
         if key in loop:
             L.append(f"| {name} | {loop[key] if loop[key] is not None else '–'} |")

@@ -38,11 +38,12 @@ class Window:
 
 
 def _summary(values: list) -> dict:
+    """min / mean / p50 / p99 / max; a percentile is the nearest rank (no interpolation)."""
     if not values:
-        return {"min": None, "mean": None, "p99": None, "max": None}
+        return {"min": None, "mean": None, "p50": None, "p99": None, "max": None}
     s = sorted(values)
-    return {"min": s[0], "mean": sum(s) / len(s), "p99": s[min(len(s) - 1, int(math.ceil(0.99 * len(s))) - 1)],
-            "max": s[-1]}
+    rank = lambda q: s[min(len(s) - 1, max(0, int(math.ceil(q * len(s))) - 1))]  # noqa: E731
+    return {"min": s[0], "mean": sum(s) / len(s), "p50": rank(0.5), "p99": rank(0.99), "max": s[-1]}
 
 
 class LoopStats:

@@ -393,7 +393,7 @@ def test_valid_mutations_derive_their_bounds_and_build_the_controller(config_swe
             failures[(path, mutation)] = f"{type(exc).__name__}: {exc}"
     unknown = {k: v for k, v in failures.items() if k not in KNOWN_DOWNSTREAM}
     assert not unknown, unknown
-    print(f"downstream failures on valid configs (known, reported): {len(failures)}")
+    print(f"downstream failures on valid configs: {len(failures)} (known: {len(KNOWN_DOWNSTREAM)})")
 
 
 def _write(tmp_path: Path, change, name: str) -> Path:

@@ -25,7 +25,8 @@ PY = sys.executable
 
 def test_summary_statistics_by_hand():
     s = _summary([3.0, 1.0, 2.0, 4.0])
-    assert s == {"min": 1.0, "mean": 2.5, "p99": 4.0, "max": 4.0}
+    assert s == {"min": 1.0, "mean": 2.5, "p50": 2.0, "p99": 4.0, "max": 4.0}
+    assert _summary(list(range(1, 201)))["p99"] == 198 and _summary(list(range(1, 201)))["p50"] == 100
     stats = LoopStats(capacity=10)
     for i in range(12):
         stats.add(0.001, i * 1e-6, 2e-5)
