@@ -73,6 +73,7 @@ class PlantService:
         cmd_ids = protocol.CMD_IDS
         pending = None            # the last answer's truth: handed to the sink once the arm advanced
         sync_rx = 0.0             # when the last SYNC came in
+        commanding = False        # the master commanded the last cycle: poll for this one's too
         spin, lead = self.spin, self.spin_lead_s
         while self.stop is None or not self.stop():
             t_wait = clock()
@@ -84,7 +85,8 @@ class PlantService:
                 # (the next SYNC is due a period after this one arrived: the master's deadlines are
                 # absolute, and a SYNC that arrived while the plant slept is late by less than lead)
                 if advance_by is not None:
-                    timeout = 0.0 if t_wait < sync_rx + SPIN_COMMANDS_S else timeout
+                    if commanding and t_wait < sync_rx + SPIN_COMMANDS_S:
+                        timeout = 0.0
                 elif t_wait < sync_rx + dt - lead:
                     timeout = min(timeout, sync_rx + dt - lead - t_wait)
                 elif t_wait < sync_rx + dt + SPIN_LATE_S:
@@ -102,6 +104,7 @@ class PlantService:
                     if advance_by is not None:
                         plant.advance()
                         advance_by = None
+                    commanding = len(cmds_in) == len(cmd_ids)    # the last cycle's commands all came
                     frames, truth = plant.on_sync(counter)
                     self._send(frames)
                     # the arm is integrated over [k, k+1] after this cycle's commands came in (they

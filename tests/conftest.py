@@ -76,6 +76,8 @@ def pytest_unconfigure(config):
     if proc is not None and proc.poll() is None:
         proc.kill()
         proc.wait(timeout=5)
+    if _WITNESS.get("path"):
+        Path(_WITNESS["path"]).unlink(missing_ok=True)
 
 
 def _stalls_between(t0: float, t1: float) -> float:
@@ -120,7 +122,20 @@ def pytest_runtest_protocol(item, nextitem):
 
 
 def pytest_terminal_summary(terminalreporter):
-    if _WITNESS.get("reruns"):
+    stalls = _stalls_over(STALL_MS)
+    if _WITNESS.get("reruns") or stalls:
         terminalreporter.section("host stalls")
-        for line in _WITNESS["reruns"]:
+        if stalls:
+            terminalreporter.write_line(f"the witness saw {len(stalls)} stalls over {STALL_MS:g} ms "
+                                        f"(longest {max(stalls):.0f} ms)")
+        for line in _WITNESS.get("reruns", []):
             terminalreporter.write_line(line)
+
+
+def _stalls_over(ms: float) -> list[float]:
+    path = _WITNESS.get("path")
+    try:
+        with open(path) as fh:
+            return [float(line.split()[1]) for line in fh if not line.startswith("#") and float(line.split()[1]) > ms]
+    except (OSError, ValueError, TypeError, IndexError):
+        return []

@@ -98,7 +98,12 @@ def test_overruns_the_loop_causes_after_its_commands_are_counted_apart():
     port = random.randint(20000, 59999)
     plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--bus", f"udp_loopback:239.74.163.2:{port}",
                               "--quiet", "--no-telemetry"], cwd=ROOT, stderr=subprocess.DEVNULL)
+    import dataclasses
+    import os
     cfg = load_config()
+    # in this process: no SCHED_FIFO or mlockall, which the test session and every process it
+    # starts afterwards would inherit
+    cfg = cfg.replace(timing=dataclasses.replace(cfg.timing, sched_fifo_priority=0, mlockall=False))
     node = ControllerNode(cfg, "jsic", controller_mvc_from_config(cfg), duration=2.0)
     transport = Transport(open_bus("udp_loopback", f"239.74.163.2:{port}"))
     samples = [0]
@@ -117,6 +122,7 @@ def test_overruns_the_loop_causes_after_its_commands_are_counted_apart():
         plant.terminate()
         plant.wait(timeout=10)
     assert code == 0, node.fault_reason
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
     s = loop.stats
     assert s.overruns >= 3 and s.skipped >= 6                    # each 3 ms skips two or three cycles
     assert 3 <= s.overruns_after_cycle <= 4, (s.overruns_after_cycle, s.overruns)
