@@ -126,8 +126,8 @@ def pytest_terminal_summary(terminalreporter):
     if _WITNESS.get("reruns") or stalls:
         terminalreporter.section("host stalls")
         if stalls:
-            terminalreporter.write_line(f"the witness saw {len(stalls)} stalls over {STALL_MS:g} ms "
-                                        f"(longest {max(stalls):.0f} ms)")
+            terminalreporter.write_line(f"the witness saw {len(stalls)} stall{'s' if len(stalls) > 1 else ''} "
+                                        f"over {STALL_MS:g} ms (longest {max(stalls):.0f} ms)")
         for line in _WITNESS.get("reruns", []):
             terminalreporter.write_line(line)
 
