@@ -2,9 +2,11 @@
 
 Torque is applied only in Operation Enabled and saturates at T_i. A command received after
 SYNC(k) is latched at SYNC(k+1). No command for ``command_timeout_s`` in Operation Enabled, or
-the controller's heartbeat lost: EMCY, then the fault reaction: bounded damping on the drive's
-own velocity (|tau| = |b v| <= T_i) until standstill or ``quick_stop_max_s``, then FAULT with
-the brake engaged. A quick-stop controlword does the same damping, then Switch On Disabled.
+the controller's heartbeat lost while the drive is enabled (CiA 402 0x6007, abort connection:
+fault): EMCY, then the fault reaction: bounded damping on the drive's own velocity
+(|tau| = |b v| <= T_i) until standstill or ``quick_stop_max_s``, then FAULT with the brake
+engaged. The heartbeat lost while the drive is disabled (the master stopped it and left) is a
+communication error only: EMCY 0x8130 once, the drive stays disabled with its brake on. A quick-stop controlword does the same damping, then Switch On Disabled.
 The brake holds the joint whenever the drive does not produce torque.
 """
 from __future__ import annotations
@@ -30,6 +32,7 @@ class Drive:
         self.reaction_cycles = 0
         self.emcy: list[int] = []           # EMCY error codes to transmit
         self.applied = 0.0
+        self.comm_error = False             # the master's heartbeat is lost (signalled once)
 
     @property
     def braked(self) -> bool:
@@ -54,6 +57,15 @@ class Drive:
         if self.state != DriveState.QUICK_STOP_ACTIVE:
             self.reaction_cycles = 0
         self.state = DriveState.FAULT_REACTION_ACTIVE if moving else DriveState.FAULT
+
+    def heartbeat_lost(self, code: int) -> None:
+        """The heartbeat consumer timed out: enabled, the fault reaction (0x6007); disabled, an
+        EMCY once (a communication error, CiA 301), and nothing moves."""
+        if self.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE):
+            self.fault(code)
+        elif not self.comm_error and self.state not in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
+            self.emcy.append(code)
+        self.comm_error = True
 
     def on_sync(self, velocity: float) -> float:
         """SYNC: latch the newest command, run the protections; -> torque for the next cycle."""

@@ -79,6 +79,8 @@ class PlantNode:
         elif can_id == protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE:
             if protocol.decode_heartbeat(data) is not None:
                 self.cycles_since_master_hb = 0
+                for d in self.drives:
+                    d.comm_error = False
         elif can_id == protocol.NMT_ID:
             decoded = protocol.decode_nmt(data)
             if decoded is not None and decoded[1] in (0, *NODES):
@@ -101,7 +103,7 @@ class PlantNode:
             self.cycles_since_master_hb += 1
             if self.cycles_since_master_hb > self.consumer_cycles:
                 for d in self.drives:
-                    d.fault(cia402.EMCY_HEARTBEAT)
+                    d.heartbeat_lost(cia402.EMCY_HEARTBEAT)
         arm = self.arm
         while self._drive_due and k >= self._drive_due[0][0]:
             _, kind, drive, code = self._drive_due.pop(0)

@@ -947,3 +947,48 @@ def test_the_controllers_heartbeat_survives_skipped_cycles():
         sent += [k for can_id, _ in commands if can_id == protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE]
     assert max(sent) >= 1800 and all(later - earlier <= 105 for earlier, later in zip(sent, sent[1:])), sent
     assert b.c.state == State.RUNNING and all(d.state == DriveState.OPERATION_ENABLED for d in b.p.drives)
+
+
+def _emcy_codes(frames, node: int) -> list[int]:
+    from rtexo import protocol
+    return [protocol.decode_emcy(data)[0] for can_id, data in frames if can_id == protocol.EMCY_BASE + node]
+
+
+def test_the_masters_heartbeat_lost_faults_an_enabled_drive_and_only_flags_a_disabled_one():
+    """CiA 402 0x6007 / CiA 301: the heartbeat consumer timing out makes an enabled drive run its
+    fault reaction (EMCY 0x8130, bounded damping, FAULT); a drive the master disabled before it
+    left signals EMCY 0x8130 once and stays disabled with its brake on (it did go to FAULT on a
+    graceful stop before)."""
+    from rtexo import protocol
+    hb = protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE
+    consumer = int(round(CFG.drives.heartbeat_consumer_s / DT))
+    b = _Bench().until_running()
+    for _ in range(consumer + 5):           # enabled, commanded every cycle, the heartbeats lost
+        k = b.k
+        b.c.sync_frame(k)
+        frames, _ = b.p.on_sync(k & 0xFF)
+        b.p.advance()
+        if _emcy_codes(frames, protocol.DRIVE_NODES[0]):
+            break
+        for can_id, data in frames:
+            b.c.ingest(can_id, data)
+        commands, _ = b.c.cycle(k)
+        for can_id, data in commands:
+            if can_id != hb:
+                b.p.on_frame(can_id, data)
+        b.k = k + 1
+    assert _emcy_codes(frames, protocol.DRIVE_NODES[0]) == [cia402.EMCY_HEARTBEAT]
+    assert all(d.state == DriveState.FAULT_REACTION_ACTIVE for d in b.p.drives)
+
+    b = _Bench().until_running()
+    b.c.request_stop()
+    while b.c.state != State.STOPPED:
+        b.step()
+        assert b.k < 2000
+    for _ in range(20):
+        b.step()                            # STOPPED: the master still beats, the drives are disabled
+    assert all(d.state == DriveState.SWITCHED_ON for d in b.p.drives)
+    frames, _ = b.p.run_without_sync(3 * consumer)                  # the master is gone
+    for node in protocol.DRIVE_NODES:
+        assert _emcy_codes(frames, node) == [cia402.EMCY_HEARTBEAT]   # once
+    assert all(d.state == DriveState.SWITCHED_ON and d.braked for d in b.p.drives)
