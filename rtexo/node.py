@@ -322,6 +322,13 @@ class ControllerNode:
         ddqe = (imp.accel(0, tau_e[0]), imp.accel(1, tau_e[1]))
         q = (self.position[0], self.position[1])
         dq = (self.velocity[0], self.velocity[1])
+        if stale & 3:
+            # a joint whose frame is missing this cycle: its position carried on at its last
+            # velocity over the missing cycles (held, a stale cycle read as a tracking error of
+            # dq*dt, 1e-3 rad at 1 rad/s, and kicked the law for that cycle); the velocity is held
+            lf, dt = self.last_fresh, self.dt
+            q = tuple(q[i] + dq[i] * (k - lf[i]) * dt if stale & (1 << i) and lf[i] is not None else q[i]
+                      for i in (0, 1))
         if state == _RUNNING or state == _STOPPING:
             u1, u2, xi1, xi2, dxi1, dxi2 = self.law.update(q, dq, (qd, dqd, ddqd, qe, dqe, ddqe), tau_e)
             if not (math.isfinite(u1) and math.isfinite(u2)):

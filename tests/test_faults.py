@@ -372,7 +372,7 @@ def _config(tmp_path: Path, change) -> Path:
 def test_frame_loss_1_percent_rides_through(tmp_path):
     run = scenario(tmp_path, faults="drop=0.01,seed=11")
     _assert_rides_through(run)
-    # each lost frame is seen in its own cycle (the stale bit), the law holds the last value
+    # each lost frame is seen in its own cycle (the stale bit), the law bridges it (last velocity)
     frac = _running_fraction_stale(run, 1)
     longest = max((n for _, n in _stale_runs(run, 7)), default=0)
     assert 0.002 < frac < 0.05 and longest < STALE / 2, (frac, longest)
@@ -992,3 +992,23 @@ def test_the_masters_heartbeat_lost_faults_an_enabled_drive_and_only_flags_a_dis
     for node in protocol.DRIVE_NODES:
         assert _emcy_codes(frames, node) == [cia402.EMCY_HEARTBEAT]   # once
     assert all(d.state == DriveState.SWITCHED_ON and d.braked for d in b.p.drives)
+
+
+def test_a_missing_state_frame_is_bridged_at_the_last_velocity():
+    """A cycle without joint 1's frame: the law gets that joint's position carried on at its last
+    velocity (q + dq dt per missing cycle), so the tracking error does not jump by dq dt; joint 2,
+    whose frame came, is as measured."""
+    from rtexo import protocol
+    b = _Bench().until_running(extra=1200)
+    _, before = b.step()
+    drop = lambda frames: [(i, d) for i, d in frames if i != protocol.STATE_IDS[0]]  # noqa: E731
+    _, lost = b.step(edit=drop)
+    _, lost2 = b.step(edit=drop)
+    _, after = b.step()
+    col = {name: STATE_FIELDS.index(name) for name in ("q1", "q2", "dq1", "xi1", "stale")}
+    assert lost[col["stale"]] == 1 and lost2[col["stale"]] == 1 and after[col["stale"]] == 0
+    assert lost[col["q1"]] == before[col["q1"]] + before[col["dq1"]] * DT
+    assert lost2[col["q1"]] == before[col["q1"]] + before[col["dq1"]] * 2 * DT
+    assert lost[col["dq1"]] == before[col["dq1"]]
+    assert abs(lost[col["q1"]] - after[col["q1"]]) < abs(before[col["q1"]] - after[col["q1"]])
+    assert max(abs(lost[col["xi1"]]), abs(lost2[col["xi1"]])) < 2 * abs(before[col["xi1"]]) + 1e-5
