@@ -18,7 +18,6 @@ collects the measured figures (docs/safety.md quotes them).
 """
 from __future__ import annotations
 
-import functools
 import json
 import os
 import re
@@ -32,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import stalls
 import yaml
 
 from rtexo import cia402
@@ -152,15 +152,11 @@ class Run:
 HOST_STALL = ("controller loop stalled", "feedback stale", "EMCY 0x8130", "EMCY 0x8250")
 
 
-HOST_STALL_MS = 10.0       # a process of the case off its schedule this long: the host stalled it
-_STALLS: list[float] = []  # the longest host stall (ms) of each scenario of the running case
-
-
 def scenario(tmp_path: Path, *, stall_expected: bool = False, **kw) -> Run:
     """One case (see _scenario_once). The host stalls the whole VM for tens of ms now and then, and
     a stall past the 100 ms stale limit is a correct FAULT, not a defect of the case: a case that
     does not provoke one is run once more when it ends in one (and only then). Shorter stalls are
-    noted (run.marks["host_stall_ms"]) for @rides_out_host_stalls."""
+    noted (run.marks["host_stall_ms"], and stalls.note for the rerun of a failed case)."""
     run = _scenario_once(tmp_path, stall_expected=stall_expected, **kw)
     if not stall_expected and any(w in run.fault_text() for w in HOST_STALL):
         again = tmp_path / "again"
@@ -181,28 +177,6 @@ def _host_stall_ms(stats: dict, plant_log: str, controller_too: bool) -> float:
             if v is not None:
                 seen.append(v / 1000.0)
     return max(seen, default=0.0)
-
-
-def rides_out_host_stalls(test):
-    """A realtime case whose assertions fail after the host stalled one of its processes for more
-    than HOST_STALL_MS runs once more (in tmp_path/after-stall); a failure without such a stall,
-    or a second failure, stands. The case must still pass on its own: one retry, never a skip."""
-    @functools.wraps(test)
-    def case(*args, **kwargs):
-        _STALLS.clear()
-        try:
-            return test(*args, **kwargs)
-        except Exception:                 # an assertion, or e.g. an empty selection after a stall
-            stalled = max(_STALLS, default=0.0)
-            if stalled < HOST_STALL_MS:
-                raise
-        again = kwargs["tmp_path"] / "after-stall"
-        again.mkdir()
-        kwargs["tmp_path"] = again
-        print(f"host stall of {stalled:.0f} ms during the case: run once more")
-        _STALLS.clear()
-        return test(*args, **kwargs)
-    return case
 
 
 def _scenario_once(tmp_path: Path, *, stall_expected: bool = False, duration: float = 3.0, faults: str | None = None, emg_fault: str | None = None,
@@ -257,7 +231,7 @@ def _scenario_once(tmp_path: Path, *, stall_expected: bool = False, duration: fl
     truth = read_run(truth_path).truth if truth_path.exists() else read_sample_log(str(truth_path) + ".samples")[1]
     plant_text = plant_log.read_text()
     marks["host_stall_ms"] = _host_stall_ms(stats, plant_text, controller_too=not stall_expected)
-    _STALLS.append(marks["host_stall_ms"])
+    stalls.note(marks["host_stall_ms"])
     return Run(tmp_path, ctrl_exit, plant_exit, stats, ctrl_log.read_text(), plant_text,
                state, truth, events, run_k0, marks)
 
@@ -368,7 +342,6 @@ def _config(tmp_path: Path, change) -> Path:
 # the bus: loss, delay, duplicates, corruption, reordering, babble, NaN
 
 
-@rides_out_host_stalls
 def test_frame_loss_1_percent_rides_through(tmp_path):
     run = scenario(tmp_path, faults="drop=0.01,seed=11")
     _assert_rides_through(run)
@@ -380,7 +353,6 @@ def test_frame_loss_1_percent_rides_through(tmp_path):
              detection="same cycle (stale bit)")
 
 
-@rides_out_host_stalls
 def test_frame_loss_10_percent_rides_through_on_fresh_frames(tmp_path):
     """10 % loss puts two heartbeats of some node in a row on the floor within seconds (seed 2 did
     so before the heartbeat consumer counted the nodes' cyclic frames as signs of life)."""
@@ -392,7 +364,6 @@ def test_frame_loss_10_percent_rides_through_on_fresh_frames(tmp_path):
     _figures("frame loss 10 %", stale_fraction_drive1=round(frac, 4), longest_stale_cycles=longest)
 
 
-@rides_out_host_stalls
 def test_50ms_burst_of_loss_rides_through_within_the_stale_limit(tmp_path):
     run = scenario(tmp_path, faults="burst=1.8+50", duration=3.0)
     _assert_rides_through(run)
@@ -406,7 +377,6 @@ def test_50ms_burst_of_loss_rides_through_within_the_stale_limit(tmp_path):
              recovered_after_cycles=n)
 
 
-@rides_out_host_stalls
 def test_delayed_frames_ride_through(tmp_path):
     run = scenario(tmp_path, faults="delay=0.05:20,seed=4")
     _assert_rides_through(run)
@@ -415,7 +385,6 @@ def test_delayed_frames_ride_through(tmp_path):
     _figures("delay 5 % by 20 ms", stale_fraction=round(frac, 4))
 
 
-@rides_out_host_stalls
 def test_duplicated_frames_ride_through(tmp_path):
     run = scenario(tmp_path, faults="dup=0.05,seed=6")
     _assert_rides_through(run)
@@ -424,7 +393,6 @@ def test_duplicated_frames_ride_through(tmp_path):
     _figures("duplicates 5 %", frames_bad=run.stats["frames_bad"])
 
 
-@rides_out_host_stalls
 def test_reordered_frames_ride_through(tmp_path):
     run = scenario(tmp_path, faults="reorder=0.05,seed=8")
     _assert_rides_through(run)
@@ -433,7 +401,6 @@ def test_reordered_frames_ride_through(tmp_path):
     _figures("reorder 5 %", stale_fraction=round(frac, 4))
 
 
-@rides_out_host_stalls
 def test_corrupted_frames_are_rejected_or_fault_safely(tmp_path):
     """A corrupted frame is refused where a check can tell (length, the rail, the plausibility of
     position and velocity, the SYNC counter); one that passes every check is used for a cycle. A
@@ -476,7 +443,6 @@ def _indistinguishable(frames) -> list[tuple[int, str]]:
     return out
 
 
-@rides_out_host_stalls
 def test_babbling_node_is_counted_and_ridden_through(tmp_path):
     """300 random frames a second (random id, length, data). Seed 3's first 4000 hold no frame that
     a controller could not tell from a real fault (test below: seed 5 does)."""
@@ -487,7 +453,6 @@ def test_babbling_node_is_counted_and_ridden_through(tmp_path):
     _figures("babbling node 300/s", frames_unknown=run.stats["frames_unknown"], frames_bad=run.stats["frames_bad"])
 
 
-@rides_out_host_stalls
 @pytest.mark.slow
 def test_babbled_emcy_faults_like_a_real_one(tmp_path):
     first = _indistinguishable(_babbled(5, 4000))
@@ -498,7 +463,6 @@ def test_babbled_emcy_faults_like_a_real_one(tmp_path):
              travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
 
 
-@rides_out_host_stalls
 def test_nan_in_state_frames_faults_at_once(tmp_path):
     """nan=: the fault bus puts a state frame's position on its int32 rail, where an encoder's
     non-finite reading ends up; NaN/Inf anywhere -> FAULT (SPEC 6), in the cycle it arrives."""
@@ -515,7 +479,6 @@ def test_nan_in_state_frames_faults_at_once(tmp_path):
              travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
 
 
-@rides_out_host_stalls
 def test_drive_reporting_nan_faults_within_a_cycle(tmp_path):
     """The same from the drive at a known cycle (--drive-fault nan:2@1.5)."""
     onset = int(round(1.5 / DT))
@@ -530,7 +493,6 @@ def test_drive_reporting_nan_faults_within_a_cycle(tmp_path):
 # drives and processes
 
 
-@rides_out_host_stalls
 def test_drive_emcy_faults_and_quick_stops_the_other_drive(tmp_path):
     onset = int(round(1.5 / DT))
     run = scenario(tmp_path, drive_fault="emcy:1@1.5", settle=1.2)
@@ -545,7 +507,6 @@ def test_drive_emcy_faults_and_quick_stops_the_other_drive(tmp_path):
              travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
 
 
-@rides_out_host_stalls
 def test_killed_plant_faults_the_controller_on_stale_feedback(tmp_path):
     def kill_plant(marks, ctrl, plant, zenoh):
         time.sleep(1.0)
@@ -565,7 +526,6 @@ def test_killed_plant_faults_the_controller_on_stale_feedback(tmp_path):
              "in the same cycle (no drive left to obey)")
 
 
-@rides_out_host_stalls
 def test_killed_controller_makes_the_drives_quick_stop_on_their_own(tmp_path):
     def kill_controller(marks, ctrl, plant, zenoh):
         time.sleep(1.0)
@@ -617,7 +577,6 @@ def _gap(run: Run) -> tuple[int, int]:
     return int(k[i]), int(k[i + 1] - k[i])
 
 
-@rides_out_host_stalls
 def test_controller_stopped_for_100ms_faults_when_it_resumes(tmp_path):
     """SIGSTOP for 100 ms = the stale limit = the drives' command timeout. Defined outcome: FAULT
     and a quick stop. The controller counts the cycles its loop skipped and at the stale limit
@@ -644,7 +603,6 @@ def test_controller_stopped_for_100ms_faults_when_it_resumes(tmp_path):
              travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
 
 
-@rides_out_host_stalls
 def test_controller_stopped_for_50ms_rides_through(tmp_path):
     run = scenario(tmp_path, action=_sigstop(0.05))
     _assert_rides_through(run)
@@ -653,7 +611,6 @@ def test_controller_stopped_for_50ms_rides_through(tmp_path):
     _figures("controller SIGSTOP 50 ms", skipped_cycles=jumped)
 
 
-@rides_out_host_stalls
 @pytest.mark.slow
 def test_controller_stopped_for_150ms_the_drives_stop_first(tmp_path):
     """Beyond the drives' command timeout the drives quick-stop on their own (EMCY 0x8250) while
@@ -669,7 +626,6 @@ def test_controller_stopped_for_150ms_the_drives_stop_first(tmp_path):
              travel_rad=run.marks.get("travel_rad"), brake_after_cycles=run.marks.get("brake_after_cycles"))
 
 
-@rides_out_host_stalls
 def test_joint_limit_violation_faults_within_a_cycle(tmp_path):
     """A tight upper position limit on joint 1 (the reference passes 2.3 rad at t = 0.8 s)."""
     limit = 2.3
@@ -689,7 +645,6 @@ def test_joint_limit_violation_faults_within_a_cycle(tmp_path):
 # telemetry: the recorder and other zenoh peers come and go
 
 
-@rides_out_host_stalls
 def test_killed_recorder_leaves_the_controller_running(tmp_path):
     rec = tmp_path / "rec.mcap"
 
@@ -718,7 +673,6 @@ def test_killed_recorder_leaves_the_controller_running(tmp_path):
              controller="rode through", worst_period_ms=round(max(w["period_us"]["max"] for w in windows) / 1e3, 2))
 
 
-@rides_out_host_stalls
 def test_zenoh_peers_that_go_away_leave_the_controller_running(tmp_path):
     """A tools session subscribes to everything and closes; a `tail` is killed mid-stream."""
     got = {"batches": 0}
@@ -759,7 +713,6 @@ EMG_CASES = {
 }
 
 
-@rides_out_host_stalls
 @pytest.mark.parametrize("kind", list(EMG_CASES))
 def test_emg_fault_degrades_tau_e_then_recovers(tmp_path, kind):
     spec, code, bound = EMG_CASES[kind]
@@ -796,7 +749,6 @@ def test_emg_fault_degrades_tau_e_then_recovers(tmp_path, kind):
              tau_e_error_before_detection_nm=round(phantom, 3))
 
 
-@rides_out_host_stalls
 def test_emg_fault_faults_when_configured_so(tmp_path):
     config = _config(tmp_path, lambda raw: raw["emg"].update(on_bad_channel="fault"))
     onset = int(round(1.5 / DT))
