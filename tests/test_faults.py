@@ -33,6 +33,7 @@ import numpy as np
 import pytest
 import stalls
 import yaml
+from nodes import NodePair
 
 from rtexo import cia402
 from rtexo.buses.faulty import FaultInjector, FaultSpec
@@ -763,45 +764,6 @@ def test_emg_fault_faults_when_configured_so(tmp_path):
 # the node's reactions cycle by cycle (in process, no clock): what the matrix above relies on
 
 
-class _Bench:
-    """Controller and plant nodes in one process, frames passed directly and editable."""
-
-    def __init__(self, cfg=CFG):
-        from rtexo.node import ControllerNode
-        from rtexo.simulate import controller_mvc
-        from sim_plant import wearers
-        from sim_plant.node import PlantNode
-        wearer = wearers.make("synthetic", cfg)
-        mvc = controller_mvc(cfg, wearer)
-        self.c, self.p = ControllerNode(cfg, "jsic", mvc), PlantNode(cfg, wearer, mvc)
-        for can_id, data in self.p.boot():
-            self.c.ingest(can_id, data)
-        self.k = 0
-
-    def step(self, edit=None, k: int | None = None):
-        """One cycle k (default: the next); ``edit(frames) -> frames`` changes what arrives."""
-        k = self.k if k is None else k
-        self.c.sync_frame(k)
-        frames, _ = self.p.on_sync(k & 0xFF)
-        self.p.advance()
-        frames = list(frames) if edit is None else edit(list(frames))
-        for can_id, data in frames:
-            self.c.ingest(can_id, data)
-        commands, sample = self.c.cycle(k)
-        for can_id, data in commands:
-            self.p.on_frame(can_id, data)
-        self.k = k + 1
-        return commands, sample
-
-    def until_running(self, extra: int = 200) -> "_Bench":
-        while self.c.state != State.RUNNING:
-            self.step()
-            assert self.k < 100
-        for _ in range(extra):
-            self.step()
-        return self
-
-
 def _state_frame(position: float, velocity: float, counter: int) -> bytes:
     from rtexo import protocol
     return protocol.encode_state(position, velocity, counter)
@@ -809,7 +771,7 @@ def _state_frame(position: float, velocity: float, counter: int) -> bytes:
 
 def test_a_late_frame_never_replaces_the_cycles_fresh_one():
     from rtexo import protocol
-    b = _Bench().until_running()
+    b = NodePair().until_running()
 
     def late_after_fresh(frames):
         return frames + [(protocol.STATE_IDS[0], _state_frame(b.c.position[0] - 0.01, 0.0, (b.k - 20) & 0xFF))]
@@ -821,7 +783,7 @@ def test_a_late_frame_never_replaces_the_cycles_fresh_one():
 
 def test_a_flipped_velocity_bit_is_refused_not_a_velocity_fault():
     from rtexo import protocol
-    b = _Bench().until_running()
+    b = NodePair().until_running()
     v = b.c.velocity[0]
 
     def flip(frames):
@@ -841,7 +803,7 @@ def test_a_flipped_velocity_bit_is_refused_not_a_velocity_fault():
 
 def test_a_stall_as_long_as_the_stale_limit_faults_one_shorter_does_not():
     for skipped, faults in ((STALE - 1, False), (STALE, True)):
-        b = _Bench().until_running()
+        b = NodePair().until_running()
         b.step(k=b.k - 1 + skipped)
         assert (b.c.state == State.FAULT) == faults, (skipped, b.c.fault_reason)
         if faults:
@@ -863,7 +825,7 @@ def test_nmt_start_is_repeated_while_connecting():
 
 def test_cyclic_frames_keep_a_node_alive_when_its_heartbeats_are_lost():
     from rtexo import protocol
-    b = _Bench().until_running()
+    b = NodePair().until_running()
     no_heartbeats = lambda frames: [f for f in frames if not protocol.HEARTBEAT_BASE < f[0] <= protocol.HEARTBEAT_BASE + 3]  # noqa: E731
     for _ in range(3 * HB_TIMEOUT):
         b.step(no_heartbeats)
@@ -878,7 +840,7 @@ def test_cyclic_frames_keep_a_node_alive_when_its_heartbeats_are_lost():
 
 def test_lead_off_bit_degrades_tau_e_in_the_cycle_it_arrives():
     from rtexo import protocol
-    b = _Bench().until_running()
+    b = NodePair().until_running()
 
     def lead_off(frames):
         return [(i, d[:4] + bytes((d[4] | 0x01,)) + d[5:]) if i == protocol.EMG_ID else (i, d) for i, d in frames]
@@ -891,7 +853,7 @@ def test_the_controllers_heartbeat_survives_skipped_cycles():
     """Stalls that skip the cycles two heartbeats were due in (k = 1600 and 1700, as a busy host
     did once) must not silence the controller for the drives' 250 ms heartbeat consumer."""
     from rtexo import protocol
-    b = _Bench().until_running(extra=1500)
+    b = NodePair().until_running(extra=1500)
     sent = []
     while b.k < 1900:
         k = b.k + (5 if b.k in (1596, 1699) else 0)
@@ -914,25 +876,16 @@ def test_the_masters_heartbeat_lost_faults_an_enabled_drive_and_only_flags_a_dis
     from rtexo import protocol
     hb = protocol.HEARTBEAT_BASE + protocol.CONTROLLER_NODE
     consumer = int(round(CFG.drives.heartbeat_consumer_s / DT))
-    b = _Bench().until_running()
+    b = NodePair().until_running()
+    no_heartbeat = lambda commands: [(i, d) for i, d in commands if i != hb]  # noqa: E731
     for _ in range(consumer + 5):           # enabled, commanded every cycle, the heartbeats lost
-        k = b.k
-        b.c.sync_frame(k)
-        frames, _ = b.p.on_sync(k & 0xFF)
-        b.p.advance()
-        if _emcy_codes(frames, protocol.DRIVE_NODES[0]):
+        b.step(edit_commands=no_heartbeat)
+        if _emcy_codes(b.frames, protocol.DRIVE_NODES[0]):
             break
-        for can_id, data in frames:
-            b.c.ingest(can_id, data)
-        commands, _ = b.c.cycle(k)
-        for can_id, data in commands:
-            if can_id != hb:
-                b.p.on_frame(can_id, data)
-        b.k = k + 1
-    assert _emcy_codes(frames, protocol.DRIVE_NODES[0]) == [cia402.EMCY_HEARTBEAT]
+    assert _emcy_codes(b.frames, protocol.DRIVE_NODES[0]) == [cia402.EMCY_HEARTBEAT]
     assert all(d.state == DriveState.FAULT_REACTION_ACTIVE for d in b.p.drives)
 
-    b = _Bench().until_running()
+    b = NodePair().until_running()
     b.c.request_stop()
     while b.c.state != State.STOPPED:
         b.step()
@@ -951,7 +904,7 @@ def test_a_missing_state_frame_is_bridged_at_the_last_velocity():
     velocity (q + dq dt per missing cycle), so the tracking error does not jump by dq dt; joint 2,
     whose frame came, is as measured."""
     from rtexo import protocol
-    b = _Bench().until_running(extra=1200)
+    b = NodePair().until_running(extra=1200)
     _, before = b.step()
     drop = lambda frames: [(i, d) for i, d in frames if i != protocol.STATE_IDS[0]]  # noqa: E731
     _, lost = b.step(edit=drop)

@@ -23,6 +23,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from nodes import NodePair
 
 from rtexo import protocol as P
 from rtexo.config import DEFAULT_CONFIG, ConfigError, config_from_dict, load_config
@@ -169,37 +170,6 @@ def test_controller_node_takes_any_frames_from_boot(seed, per_cycle):
     _count("controller from boot", n)
 
 
-class _Loop:
-    """Controller and plant nodes passing frames directly (as rtexo/simulate.py), editable."""
-
-    def __init__(self):
-        from rtexo.simulate import controller_mvc
-        from sim_plant import wearers
-        from sim_plant.node import PlantNode
-        wearer = wearers.make("synthetic", CFG)
-        mvc = controller_mvc(CFG, wearer)
-        self.c, self.p = ControllerNode(CFG, "jsic", mvc), PlantNode(CFG, wearer, mvc)
-        for can_id, data in self.p.boot():
-            self.c.ingest(can_id, data)
-        self.k = 0
-        while self.c.state != State.RUNNING:
-            self.step(lambda frames: frames)
-
-    def step(self, edit):
-        k = self.k
-        self.c.sync_frame(k)
-        frames, _ = self.p.on_sync(k & 0xFF)
-        self.p.advance()
-        frames = edit(list(frames))
-        for can_id, data in frames:
-            self.c.ingest(can_id, data)
-        commands, sample = self.c.cycle(k)
-        for can_id, data in commands:
-            self.p.on_frame(can_id, data)
-        self.k += 1
-        return len(frames), commands, sample
-
-
 @_fast(80)
 @given(seed=st.integers(0, 2**63), p_mutate=st.sampled_from([0.001, 0.01, 0.05, 0.2]),
        babble=st.integers(0, 6))
@@ -209,7 +179,7 @@ def test_controller_node_in_running_takes_mutated_and_random_frames(seed, p_muta
     it faults for a defined reason; commands within +-T_i; torque in every sample finite and
     bounded."""
     rng = random.Random(seed)
-    loop = _Loop()
+    loop = NodePair().until_running(extra=0)
     n = 0
 
     def edit(frames):
@@ -220,8 +190,8 @@ def test_controller_node_in_running_takes_mutated_and_random_frames(seed, p_muta
             out.insert(rng.randrange(len(out) + 1), _random_frame(rng))
         return out
     for _ in range(120):
-        got, commands, sample = loop.step(edit)
-        n += got
+        commands, sample = loop.step(edit)
+        n += len(loop.frames)
         _check_commands(commands)
         assert sample is not None
         assert math.isfinite(sample[TAU1]) and math.isfinite(sample[TAU2])
