@@ -263,7 +263,8 @@ class ControllerLoop:
                 late = now - deadline
             sync_id, sync = node.sync_frame(k)
             tx.send(sync_id, sync)
-            if len(stats.sync_t) < stats.capacity:
+            timed = len(stats.sync_t) < stats.capacity
+            if timed:
                 stats.sync_k.append(k)
                 stats.sync_t.append(now)
             period = None if last_sync is None else now - last_sync
@@ -286,7 +287,7 @@ class ControllerLoop:
             for can_id, data in frames:
                 tx.send(can_id, data)
             c1 = clock()                      # compute: frames in -> commands on the bus
-            if len(stats.commands_t) < len(stats.sync_t):
+            if timed:
                 stats.answers_t.append(c0)
                 stats.commands_t.append(c1)
             if self._after_cycle(sample, frames, n_in, period, late, c1 - c0):

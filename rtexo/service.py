@@ -155,9 +155,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
         np.save(stats_path + ".latency.npy", np.frombuffer(loop.stats.latency, dtype=np.float64))
         np.save(stats_path + ".compute.npy", np.frombuffer(loop.stats.compute, dtype=np.float64))
         st = loop.stats                 # k, SYNC sent, its answers in, commands out (monotonic s)
-        n = len(st.commands_t)
-        np.save(stats_path + ".sync.npy", np.c_[np.frombuffer(st.sync_k, dtype=np.int64)[:n].astype(float),
-                                                 np.frombuffer(st.sync_t, dtype=np.float64)[:n],
+        np.save(stats_path + ".sync.npy", np.c_[np.frombuffer(st.sync_k, dtype=np.int64).astype(float),
+                                                 np.frombuffer(st.sync_t, dtype=np.float64),
                                                  np.frombuffer(st.answers_t, dtype=np.float64),
                                                  np.frombuffer(st.commands_t, dtype=np.float64)])
     lat = summary["latency_us"]
