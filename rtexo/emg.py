@@ -187,7 +187,7 @@ class QualityMonitor:
             n = self.count
             g1, g2 = self.g1, self.g2
             mains = 2.0 * (g1 * g1 + g2 * g2 - self.g_coef * g1 * g2) / (n * n)   # power of the 50 Hz line
-            if self.clipped > self.cfg.clip_fraction * n:
+            if self.clipped > self.clip_limit:                                   # (n == self.n)
                 self.status = CLIPPING
             elif abs(self.sum_raw / n) > self.cfg.offset_mV:
                 self.status = OFFSET
@@ -230,7 +230,6 @@ class EmgPipeline:
             c1 = m.active_gain * m.r / denom
             c0 = (m.passive_force - m.active_gain / denom) * m.r
             folded.append((m.k_A, c1, c0, joint))
-        self._folded = folded
         self._channels = list(zip(self.envelopes, self.monitors, self.inv_mvc, folded))
 
     def step(self, raw, lead_off: int = 0) -> tuple[float, float]:

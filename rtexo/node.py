@@ -262,18 +262,18 @@ class ControllerNode:
         if stale and self.state >= _RUNNING:
             self.stale_inputs += 1
         self._supervise(k)
-        state = self.state
 
         # the EMG pipeline runs from the first EMG frame on (CONNECTING), not only in RUNNING
         emg = self.emg
         if emg_fresh:
             self.emg_last_fresh = k
             tau_e = emg.step(self.emg_raw[: self.n_emg], self.emg_lead_off)
-            tau_e = (tau_e[0] if emg.joint_ok(0) else 0.0, tau_e[1] if emg.joint_ok(1) else 0.0)
-            if self.emg_degraded and emg.joint_ok(0) and emg.joint_ok(1):
+            ok0, ok1 = emg.ok
+            tau_e = (tau_e[0] if ok0 else 0.0, tau_e[1] if ok1 else 0.0)
+            if self.emg_degraded and ok0 and ok1:
                 self.emg_degraded = False
                 self.events.append((k, "event", "EMG recovered: tau_e restored"))
-            elif not self.emg_degraded and not (emg.joint_ok(0) and emg.joint_ok(1)):
+            elif not self.emg_degraded and not (ok0 and ok1):
                 self._emg_bad(k, "EMG channel " + ", ".join(
                     f"{m.name}: {STATUS_NAMES[s]}" for m, s in zip(self.cfg.emg.muscles, emg.status) if s))
             self.tau_e = tau_e
