@@ -19,9 +19,10 @@ import time
 from array import array
 from pathlib import Path
 
+from rtexo import resources
 from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+CONFIG_DIR = resources.config_dir()
 DEFAULT_CONFIGS = {"controller": CONFIG_DIR / "zenoh-controller.json5",
                    "plant": CONFIG_DIR / "zenoh-plant.json5",
                    "tools": CONFIG_DIR / "zenoh-tools.json5"}

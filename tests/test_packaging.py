@@ -66,6 +66,11 @@ def test_an_installed_copy_runs_from_any_folder_with_its_package_data(installed,
                "--quiet")
     assert sim.returncode == 0, sim.stderr
     assert (tmp_path / "out" / "run.mcap").stat().st_size > 10_000
+    # the processes the rehearsal starts find their package data too
+    reh = _run(installed, tmp_path, "-m", "rtexo", "rehearse", "--mode", "lockstep", "--duration", "1",
+               "--out", "reh", "--no-figures", "--quiet")
+    assert reh.returncode == 0, reh.stderr
+    assert (tmp_path / "reh" / "run.mcap").stat().st_size > 10_000 and (tmp_path / "reh" / "report.md").is_file()
 
 
 def test_tools_is_not_a_top_level_package_of_the_install(installed, tmp_path):

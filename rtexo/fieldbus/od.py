@@ -13,9 +13,10 @@ from pathlib import Path
 
 from canopen.objectdictionary import ObjectDictionary, ObjectDictionaryError, datatypes, import_od
 
+from rtexo import resources
 from rtexo.fieldbus import cia301
 
-EDS_DIR = Path(__file__).resolve().parent.parent.parent / "config" / "eds"
+EDS_DIR = resources.config_path("eds")
 
 # objects every CiA 301 device has (CiA 301: device type, error register, identity)
 MANDATORY_OBJECTS = (0x1000, 0x1001, 0x1018)
