@@ -332,8 +332,8 @@ def ranking_paragraph(d: dict) -> list[str]:
            f"by commanding up to {', '.join(_g(x) for x in printed['max_abs_u'])} Nm that only the drives' "
            f"clamp at T = (200, 15) Nm holds. " if printed else ""),
         f"Three things decide (61). First, it divides each component by its own maximum over the run, which the "
-        f"initial error sets, so it measures the transient: the first 2 s hold {share(ji):.1%} of JS-IC's sum of "
-        f"squares and {share(ts):.1%} of TS-IC's. Second, JS-IC's transient is slow by design: (24) bounds its P "
+        f"initial error sets, so it measures the transient: the first 2 s hold all but a fraction "
+        f"{_g(1.0 - share(ji), 2)} of JS-IC's sum of squares, and {share(ts):.1%} of TS-IC's. Second, JS-IC's transient is slow by design: (24) bounds its P "
         f"action at M_P2 = 2 Nm, and the tuner cannot move that bound (it tunes K_P, K_D only, within the same "
         f"constraints for every controller). Third, after the transient the order is the opposite of what the "
         f"totals suggest: over 8-36 s, while tau_e grows, JS-IC's error RMS is {_g(ji['error_growing'], 3)} rad "
@@ -350,7 +350,12 @@ def ranking_paragraph(d: dict) -> list[str]:
 
 
 def document(metrics: dict, tuned_dir: Path = TUNED, figure: str | None = "results_mismatch.png") -> str:
-    d = data_of(metrics)
+    """docs/results.md of the runs' metrics (``run_all``)."""
+    return render(data_of(metrics), tuned_dir, figure)
+
+
+def render(d: dict, tuned_dir: Path = TUNED, figure: str | None = "results_mismatch.png") -> str:
+    """docs/results.md of the runs' figures (``data_of``; what its paper-data block holds)."""
     blocks = {}
     blocks["table2-project"] = (["Table 2 with the project's gains (config/paper.yaml). TS-IC's Cartesian PD is "
                                  "bounded (controllers.tsic.M_P, M_D = 10 m/s^2); the last column is TS-IC as "
@@ -451,6 +456,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(DOCS), help="folder for results.md and the figure (default docs/)")
     ap.add_argument("--workers", type=int, help="local processes (default: the CPU count)")
     ap.add_argument("--no-science", action="store_true", help="leave docs/science.md alone")
+    ap.add_argument("--render-only", action="store_true", help="no runs: render results.md again from the figures "
+                    "its paper-data block holds (after a change to the text, not to the code)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -459,10 +466,13 @@ def main(argv=None) -> int:
     def progress(done, total):
         print(f"paper: {done}/{total} runs ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
-    metrics = run_all(args.workers, progress=progress)
-    text = document(metrics)
+    if args.render_only:
+        data = read_data((out / "results.md").read_text(encoding="utf-8"))
+    else:
+        data = data_of(run_all(args.workers, progress=progress))
+    text = render(data)
     (out / "results.md").write_text(text, encoding="utf-8")
-    mismatch_figure(data_of(metrics), out / "results_mismatch.png")
+    mismatch_figure(data, out / "results_mismatch.png")
     science = DOCS / "science.md"
     if not args.no_science and science.exists():
         science.write_text(refresh(science.read_text(encoding="utf-8"), text), encoding="utf-8")
