@@ -156,13 +156,6 @@ def test_same_command_twice_gives_identical_csv(tmp_path):
 
 BURSTS = Path(__file__).resolve().parents[2] / "shared" / "data" / "biceps_bursts_1khz.csv"
 REFERENCE = json.loads((Path(__file__).with_name("data") / "reference_runs.json").read_text())["runs"]
-# TS-IC's Cartesian PD is bounded since issue 13 (config/paper.yaml controllers.tsic.M_P, M_D;
-# docs/science.md 2.1), so its run changed on purpose; these are the digests of the bounded run
-# (the same as tests/data/reference_runs.json once that file is re-recorded)
-REFERENCE["tsic/synthetic"] = {
-    "state_sha256": "d5454996d9b25c4529e940b93d56e89a061e4e88c5c94519dbf00f40acc9f750",
-    "truth_sha256": "90993a4d17f8b897148430e5d4f6ccdee19416c2120ab06344d7f024d286771d",
-    "rows": 36201}
 
 
 @pytest.mark.parametrize("controller, human", [
