@@ -97,7 +97,7 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
             transport.close()
             raise TelemetryUnavailable(f"zenoh session could not open ({exc}); use --zenoh-listen "
                                        "tcp/127.0.0.1:PORT for another port, or --no-telemetry") from None
-        tele = ControllerTelemetry(session, cfg.robot.name)
+        tele = ControllerTelemetry(session, cfg.robot.name, fields=cycle.state_fields)
         if wait_subscriber_s > 0:
             # a rehearsal starts its recorder first; wait for it so the first cycle is recorded too
             until = time.monotonic() + wait_subscriber_s

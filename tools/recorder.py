@@ -6,6 +6,14 @@ State and truth batches become one MCAP message per sample, keeping the publishe
 numbers; events and the 1 Hz timing are JSON messages on their own channels. Samples lost on the
 way (the publishers drop rather than block) show as gaps between consecutive batches.
 
+Fields: the batches name their fields (rtexo.telemetry: a publisher's first batch and every
+NAMES_EVERY-th), and the recording's channels are opened with those names (RunWriter's
+state_fields, truth_fields), so a 4-joint arm's recording has its 4-joint schema. A batch that
+comes before its stream's names (a recorder that joins a running publisher) waits for them,
+0.1 s at most at 1 kHz. A stream whose names are not known yet when a part opens gets the fields
+the other stream's joint count implies (rtexo.fields); if its names differ, the part is opened
+again while it is still empty, else the next part begins.
+
 Time (SPEC section 7): log_time is the wall clock of the controller's network, as in the
 controller's own recording. The controller's 1 Hz timing messages carry ``epoch_ns`` (the wall
 clock at network cycle 0), ``run_k0`` (the cycle RUNNING began, where the state samples' t = 0)
@@ -27,8 +35,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from rtexo import fields as field_names
 from rtexo.recording import CHUNK_BYTES, TIMING_SCHEMA, RunWriter, timing_topic
-from rtexo.telemetry import KIND_STATE, KIND_TRUTH, decode_batch, keys, session_config
+from rtexo.telemetry import DEFAULT_FIELDS, KIND_STATE, KIND_TRUTH, StreamDecoder, keys, session_config
 
 # zenoh's default FIFO holds 256 messages, 1.3 s of state and truth at 1 kHz in batches of 10; a
 # full FIFO stalls zenoh's receive thread and then the publishers drop. 8192 messages ride out a
@@ -94,14 +103,17 @@ def part_path(out: Path, index: int) -> Path:
 class RotatingRecording:
     """RunWriter files in sequence: a new one once the current one holds more than ``max_bytes``
     on disk (it can exceed them by one compressed chunk, at most an eighth of them) or spans more
-    than ``max_seconds`` since its first message. A batch is never split across files, so the
-    files' sequence numbers follow on without a gap."""
+    than ``max_seconds`` since its first message, or when a stream's fields change (``name``). A
+    batch is never split across files, so the files' sequence numbers follow on without a gap.
+    ``fields``: the streams' field names where known ({KIND_STATE: ..., KIND_TRUTH: ...})."""
 
     def __init__(self, out: Path, robot: str, meta: dict, max_bytes: float | None = None,
-                 max_seconds: float | None = None, clock: RunClock | None = None):
+                 max_seconds: float | None = None, clock: RunClock | None = None,
+                 fields: dict[int, tuple[str, ...]] | None = None):
         self.out, self.robot, self.meta = out, robot, meta
         self.max_bytes, self.max_seconds = max_bytes, max_seconds
         self.clock = clock
+        self._named = {kind: tuple(names) for kind, names in (fields or {}).items()}
         # a file can outgrow max_bytes by the chunk being filled: keep that a small part of it
         self.chunk_bytes = CHUNK_BYTES if max_bytes is None else int(min(CHUNK_BYTES, max(1 << 16, max_bytes / 8)))
         self.paths: list[Path] = []
@@ -114,21 +126,49 @@ class RotatingRecording:
                 "epoch_source": clock.source if clock else "recorder start"}
         if clock is not None and clock.exact:
             meta.update(run_k0=clock.run_k0, dt=clock.dt)
+        self.part_fields = {kind: self.fields_of(kind) for kind in (KIND_STATE, KIND_TRUTH)}
         self.writer = RunWriter(path, meta, self.robot, chunk_bytes=self.chunk_bytes,
                                 epoch_ns=clock.epoch_ns if clock else None,
                                 run_k0=clock.run_k0 if clock and clock.exact else 0,
-                                dt=clock.dt if clock and clock.exact else None)
+                                dt=clock.dt if clock and clock.exact else None,
+                                state_fields=self.part_fields[KIND_STATE], truth_fields=self.part_fields[KIND_TRUTH])
         self._timing = self.writer.add_json_channel(timing_topic(self.robot), TIMING_SCHEMA)
         self.paths.append(path)
         self._first_message_at: float | None = None
 
-    def restart(self, clock: RunClock) -> None:
-        """Go on with ``clock``: the current part again if it holds no message yet (a file
-        opened before the clock was known), else the next part."""
+    def fields_of(self, kind: int) -> tuple[str, ...]:
+        """The fields a part opens ``kind``'s channel with: its stream's names; before they are
+        known, those of the other stream's joint count (rtexo.fields; the paper's without any)."""
+        names = self._named.get(kind)
+        if names is not None:
+            return names
+        n = field_names.joint_count(self._named.get(1 - kind, ()))
+        if not n:
+            return DEFAULT_FIELDS[kind]
+        return field_names.truth_fields(n) if kind == KIND_TRUTH else field_names.state_fields(n, 0)
+
+    def name(self, kind: int, names: tuple[str, ...]) -> None:
+        """``kind``'s stream has these fields: a part that has others for either stream is
+        opened again while it holds no message, else the next part begins."""
+        if self._named.get(kind) == names:
+            return
+        self._named[kind] = names
+        if all(self.part_fields[k] == self.fields_of(k) for k in self.part_fields):
+            return
+        self.writer.close()
+        if self._first_message_at is None:
+            self.paths.pop()
+        self._open()
+
+    def restart(self, clock: RunClock, fields: dict[int, tuple[str, ...]] | None = None) -> None:
+        """Go on with ``clock`` (and the streams' ``fields`` known by then): the current part
+        again if it holds no message yet (a file opened before the clock was known), else the
+        next part."""
         self.writer.close()
         if self._first_message_at is None:
             self.paths.pop()
         self.clock = clock
+        self._named.update(fields or {})
         self._open()
 
     def _before_message(self) -> None:
@@ -143,6 +183,7 @@ class RotatingRecording:
             self._first_message_at = now
 
     def add_batch(self, kind: int, seq0: int, samples: list) -> None:
+        """Samples in the part's fields of ``kind`` (name them first)."""
         self._before_message()
         add = self.writer.add_state if kind == KIND_STATE else self.writer.add_truth
         for i, sample in enumerate(samples):
@@ -169,6 +210,10 @@ class Recorder:
         self._batch_keys = {k["state"]: KIND_STATE, k["truth"]: KIND_TRUTH}
         self._timing_key, self._event_key = k["timing"], k["event"]
         self.counts = {KIND_STATE: SequenceCount(), KIND_TRUTH: SequenceCount()}
+        self.decoders = {kind: StreamDecoder(kind) for kind in (KIND_STATE, KIND_TRUTH)}
+        # batches that came before their stream's names: (body, arrival ns), until the names come
+        self._unnamed: dict[int, list] = {KIND_STATE: [], KIND_TRUTH: []}
+        self.unnamed = {KIND_STATE: 0, KIND_TRUTH: 0}     # samples never named, so not recorded
         self.events = self.timing = self.ignored = self.bad = 0
         self.last_t = 0.0             # the latest sample time: the stamp of messages without one
         self.problems: list[str] = []
@@ -189,17 +234,22 @@ class Recorder:
                 self.problems.append(f"{key}: {exc}")
             return
         what, body, t = message
+        arrival_ns = time.time_ns() if arrival_ns is None else arrival_ns
         if what == "batch":
-            kind, seq0, samples = body
+            kind, seq0, samples, names = body
             count = self.counts[kind]
             restarts = count.restarts
             count.take(seq0, len(samples))
-            t = samples[-1][0]
-            if kind == KIND_STATE:
-                self.last_t = t
-                if count.restarts != restarts and self._pending is None:
-                    self._pending = []             # another controller run: wait for its clock
-        elif what == "event":
+            if kind == KIND_STATE and count.restarts != restarts and self._pending is None:
+                self._pending = []                 # another controller run: wait for its clock
+            if names is None:
+                self._unnamed[kind].append((body, arrival_ns))
+                return
+            for held, arrived in self._named_now(kind, names):
+                self._batch(held, arrived)
+            self._batch(body, arrival_ns)
+            return
+        if what == "event":
             self.events += 1
         elif what == "timing":
             self.timing += 1
@@ -207,11 +257,41 @@ class Recorder:
         else:
             self.ignored += 1         # e.g. cmd/estop, seen when routed through this session
             return
+        self._route(what, body, t, arrival_ns)
+
+    def _batch(self, body: tuple, arrival_ns: int) -> None:
+        kind, _, samples, names = body
+        t = samples[-1][names.index("t")] if "t" in names else self.last_t
+        if kind == KIND_STATE:
+            self.last_t = t
+        self._route("batch", body, t, arrival_ns)
+
+    def _route(self, what: str, body, t, arrival_ns: int) -> None:
         if self._pending is None:
             self._write(what, body, t)
             return
-        self._pending.append((what, body, t, time.time_ns() if arrival_ns is None else arrival_ns, time.monotonic()))
+        self._pending.append((what, body, t, arrival_ns, time.monotonic()))
         self.poll()
+
+    def _named_now(self, kind: int, names: tuple[str, ...]) -> list:
+        """The batches that waited for ``kind``'s names, with them (those of another width: a
+        publisher that stopped before its names came, counted and left out)."""
+        held, self._unnamed[kind] = self._unnamed[kind], []
+        out = []
+        for (k, seq0, samples, _), arrived in held:
+            if len(samples[0]) == len(names):
+                out.append(((k, seq0, samples, names), arrived))
+            else:
+                self._never_named(kind, [samples], f"they have {len(samples[0])} values, the names that came "
+                                                   f"after them {len(names)}")
+        return out
+
+    def _never_named(self, kind: int, batches: list, why: str) -> None:
+        n = sum(len(samples) for samples in batches)
+        self.unnamed[kind] += n
+        if len(self.problems) < 10:
+            key = next(key for key, k in self._batch_keys.items() if k == kind)
+            self.problems.append(f"{key}: {n} samples came before their stream's field names ({why}): not recorded")
 
     def _clock_from(self, timing: dict) -> None:
         """The controller's clock from its timing message (rtexo/service.py), if it has one."""
@@ -239,6 +319,10 @@ class Recorder:
 
     def finish(self) -> None:
         """Write what is still held (at the stop), with the best clock there is."""
+        for kind, held in self._unnamed.items():
+            if held:
+                self._never_named(kind, [body[2] for body, _ in held], "no batch naming them came")
+                held.clear()
         if self._pending:
             self._go_on(self._estimate())
         self._pending = None
@@ -259,14 +343,21 @@ class Recorder:
         self.clock = clock
         self.clocks += 1
         self._epoch_alone = None
-        self.recording.restart(clock)
+        # the part opens with the fields of the held batches: named while it is empty, a stream's
+        # fields that came after an event would begin another part (rehearse reads the first)
+        fields: dict[int, tuple[str, ...]] = {}
+        for what, body, _, _, _ in self._pending or ():
+            if what == "batch":
+                fields.setdefault(body[0], body[3])
+        self.recording.restart(clock, fields)
         pending, self._pending = self._pending, None
         for what, body, t, _, _ in pending or ():
             self._write(what, body, t)
 
     def _write(self, what: str, body, t) -> None:
         if what == "batch":
-            kind, seq0, samples = body
+            kind, seq0, samples, names = body
+            self.recording.name(kind, names)
             self.recording.add_batch(kind, seq0, samples)
         elif what == "event":
             clock = self.clock
@@ -280,10 +371,8 @@ class Recorder:
         """-> (what, body, t); raises ValueError, KeyError or TypeError on a malformed message
         (counted as bad, never written: a write error is an error)."""
         if key in self._batch_keys:
-            kind, seq0, samples = decode_batch(payload)
-            if kind != self._batch_keys[key]:
-                raise ValueError(f"a batch of kind {kind}")
-            return ("batch", (kind, seq0, samples), None) if samples else ("empty", None, None)
+            kind, seq0, samples, names = self.decoders[self._batch_keys[key]].decode(payload)
+            return ("batch", (kind, seq0, samples, names), None) if samples else ("empty", None, None)
         if key == self._event_key:
             event = json.loads(payload)
             return "event", (int(event["k"]), str(event["kind"]), str(event["text"])), _time(event.get("t"), self.last_t)
@@ -302,6 +391,8 @@ class Recorder:
     def stats(self) -> dict:
         clock = self.clock
         return {"state": self.counts[KIND_STATE].summary(), "truth": self.counts[KIND_TRUTH].summary(),
+                "fields": {"state": self.decoders[KIND_STATE].fields, "truth": self.decoders[KIND_TRUTH].fields},
+                "unnamed": {"state": self.unnamed[KIND_STATE], "truth": self.unnamed[KIND_TRUTH]},
                 "events": self.events, "timing": self.timing, "ignored": self.ignored, "bad": self.bad,
                 "problems": self.problems, "files": [str(p) for p in self.recording.paths],
                 "epoch_ns": clock.epoch_ns if clock else None, "run_k0": clock.run_k0 if clock else None,
