@@ -8,7 +8,9 @@ counted from the sequence numbers, and the loop goes on.
 
 Channels, named as in the recordings so one Foxglove layout (config/foxglove/rtexo.json) serves
 both: ``rtexo/<robot>/state`` and ``.../plant/truth`` (one JSON message per sample, the
-recording's schemas), ``.../timing`` (the 1 Hz loop statistics), ``.../event`` and, for the Log
+recording's schemas for the stream's own fields: advertised at the start with the paper's, the
+default everywhere, and again with the stream's own once a batch names others, rtexo.telemetry,
+0.1 s at most at 1 kHz after the bridge joins; a 4-joint arm's view has its 4-joint schema), ``.../timing`` (the 1 Hz loop statistics), ``.../event`` and, for the Log
 panel, ``.../log`` (foxglove.Log). Messages are encoded only while a client subscribes.
 
 Stamps: the wall clock, as in recordings. Once the controller's 1 Hz timing message has come
@@ -29,10 +31,10 @@ import time
 
 import msgspec
 
-from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS, TRUTH_INT_FIELDS
-from rtexo.recording import (EVENT_SCHEMA, LOG_SCHEMA, STATE_SCHEMA, TIMING_SCHEMA, TRUTH_SCHEMA,
-                             log_message, log_topic)
-from rtexo.telemetry import KIND_STATE, KIND_TRUTH, decode_batch, keys, session_config
+from rtexo.fields import int_fields
+from rtexo.recording import (EVENT_SCHEMA, LOG_SCHEMA, TIMING_SCHEMA, log_message, log_topic, state_schema,
+                             truth_schema)
+from rtexo.telemetry import DEFAULT_FIELDS, KIND_STATE, KIND_TRUTH, StreamDecoder, keys, session_config
 
 from .recorder import FIFO_CAPACITY, IDLE_SLEEP_S, SequenceCount
 
@@ -100,15 +102,35 @@ class StreamClock:
 
 
 class _Stream:
-    """One batched topic: its Foxglove channel, field names, clock and sequence count."""
+    """One batched topic: its decoder, Foxglove channel of the stream's fields, clock and
+    sequence count."""
 
-    def __init__(self, channel, names, int_names):
-        self.channel = channel
-        self.names = (*names, "seq")
-        self.int_indices = tuple(i for i, name in enumerate(names) if name in int_names)
+    def __init__(self, topic: str, kind: int, context):
+        self.topic, self.kind, self.context = topic, kind, context
+        self.decoder = StreamDecoder(kind)
+        self.channel = None
+        self.fields: tuple[str, ...] | None = None
         self.clock = StreamClock()
         self.count = SequenceCount()
         self.sent = 0
+        self.unnamed = 0              # samples that came before their stream's names: not sent
+        # advertised from the start (a viewer can subscribe before the controller runs) with the
+        # paper's fields, as a publisher sends them unless given its run's
+        self.name(DEFAULT_FIELDS[kind])
+
+    def name(self, fields: tuple[str, ...]) -> None:
+        """Advertise the channel with the schema of ``fields`` (again, if they changed)."""
+        if fields == self.fields:
+            return
+        import foxglove
+        if self.channel is not None:
+            self.channel.close()
+        schema = state_schema(fields) if self.kind == KIND_STATE else truth_schema(fields)
+        self.channel = foxglove.Channel(self.topic, schema=schema, context=self.context)
+        self.fields, self.names = fields, (*fields, "seq")
+        integers = int_fields(fields)
+        self.int_indices = tuple(i for i, name in enumerate(fields) if name in integers)
+        self.t_index = fields.index("t") if "t" in fields else None
 
 
 class Bridge:
@@ -117,12 +139,8 @@ class Bridge:
     def __init__(self, robot: str, context):
         import foxglove
         k = keys(robot)
-        self._streams = {
-            k["state"]: (KIND_STATE, _Stream(foxglove.Channel(k["state"], schema=STATE_SCHEMA, context=context),
-                                             STATE_FIELDS, INT_FIELDS)),
-            k["truth"]: (KIND_TRUTH, _Stream(foxglove.Channel(k["truth"], schema=TRUTH_SCHEMA, context=context),
-                                             TRUTH_FIELDS, TRUTH_INT_FIELDS)),
-        }
+        self._streams = {k["state"]: (KIND_STATE, _Stream(k["state"], KIND_STATE, context)),
+                         k["truth"]: (KIND_TRUTH, _Stream(k["truth"], KIND_TRUTH, context))}
         self._event_key, self._timing_key = k["event"], k["timing"]
         self._event = foxglove.Channel(k["event"], schema=json.loads(EVENT_SCHEMA), context=context)
         self._log = foxglove.Channel(log_topic(robot), schema=LOG_SCHEMA, context=context)
@@ -146,13 +164,18 @@ class Bridge:
 
     def _batch(self, key: str, payload: bytes, arrival_ns: int) -> None:
         kind, stream = self._streams[key]
-        got, seq0, samples = decode_batch(payload)
-        if got != kind:
-            raise ValueError(f"a batch of kind {got}")
+        _, seq0, samples, fields = stream.decoder.decode(payload)
         if not samples:
             return
         stream.count.take(seq0, len(samples))
-        stream.clock.batch(seq0, len(samples), samples[-1][0], arrival_ns)
+        if fields is None:            # a live view shows what comes after the names, holds nothing
+            stream.unnamed += len(samples)
+            return
+        stream.name(fields)
+        if stream.t_index is None:
+            raise ValueError(f"fields {','.join(fields)} have no t")
+        t = stream.t_index
+        stream.clock.batch(seq0, len(samples), samples[-1][t], arrival_ns)
         channel = stream.channel
         if not channel.has_sinks():
             return
@@ -163,7 +186,7 @@ class Bridge:
                 if values[j] == values[j]:          # a nan stays a float, and becomes null
                     values[j] = int(values[j])
             values.append(seq0 + i)
-            channel.log(_ENCODE(dict(zip(names, values))), log_time=clock.stamp(sample[0], arrival_ns))
+            channel.log(_ENCODE(dict(zip(names, values))), log_time=clock.stamp(sample[t], arrival_ns))
         stream.sent += len(samples)
 
     def _take_event(self, event: dict, arrival_ns: int) -> None:
@@ -193,7 +216,9 @@ class Bridge:
     def stats(self) -> dict:
         out = {}
         for key, (kind, stream) in self._streams.items():
-            out["state" if kind == KIND_STATE else "truth"] = {**stream.count.summary(), "sent": stream.sent}
+            out["state" if kind == KIND_STATE else "truth"] = {**stream.count.summary(), "sent": stream.sent,
+                                                               "unnamed": stream.unnamed,
+                                                               "fields": len(stream.fields or ())}
         out.update(events=self.events, timing=self.timing, bad=self.bad, problems=self.problems)
         return out
 

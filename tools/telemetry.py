@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rtexo.config import DEFAULT_CONFIG, Config, ConfigError, load_config
-from rtexo.fields import INT_FIELDS, STATE_FIELDS, TRUTH_FIELDS
+from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS, int_fields
 from rtexo.telemetry import TelemetryConfigError
 from rtexo import __version__
 
@@ -101,8 +101,10 @@ def _out_dir(args) -> Path:
 
 def cmd_export(args) -> int:
     result = _read(args.run, args.allow_truncated)
-    names, table = (TRUTH_FIELDS, result.truth) if args.truth else (STATE_FIELDS, result.state)
-    integers = [i for i, name in enumerate(names) if name in INT_FIELDS]
+    # the recording's own fields: a 4-joint arm's columns, not the paper's
+    names, table = (result.truth_fields, result.truth) if args.truth else (result.state_fields, result.state)
+    integer_names = int_fields(names)
+    integers = [i for i, name in enumerate(names) if name in integer_names]
     lines = [",".join(names)]
     for row in table.tolist():
         for i in integers:
@@ -314,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", metavar="RUN.mcap", help="the recording")
     p.add_argument("--csv", required=True, metavar="OUT.csv", help="output file, or - for standard output")
     p.add_argument("--truth", action="store_true",
-                   help="export the plant truth topic (" + ",".join(TRUTH_FIELDS) + ") instead")
+                   help="export the plant truth topic (its fields; the paper's " + ",".join(TRUTH_FIELDS) + ") instead")
     p.add_argument("--allow-truncated", action="store_true", help=truncated_help)
     p.set_defaults(func=cmd_export)
 
@@ -358,8 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("keyexpr", nargs="?", metavar="KEYEXPR",
                    help="state (default), truth, or a key expression ending in /state or /plant/truth")
     p.add_argument("--fields", metavar="F1,F2,...",
-                   help="columns (default t,k,q1,q2,qd1,qd2,tau1,tau2; truth: t,k,q1,q2,tau_e1,tau_e2,"
-                        "tau1,tau2); state fields: " + ",".join(STATE_FIELDS))
+                   help="columns (default t, k and q, qd, tau of every joint, the paper's t,k,q1,q2,qd1,qd2,"
+                        "tau1,tau2; truth: q, tau_e, tau); the stream's own fields, for the paper's 2 joints: "
+                        + ",".join(STATE_FIELDS))
     p.add_argument("--rate", type=_positive, default=10.0, metavar="HZ", help="lines per second (default 10)")
     p.add_argument("--count", type=_count, metavar="N", help="exit after N lines")
     _live_options(p)
