@@ -212,10 +212,14 @@ def metrics(result: RunResult, cfg: Config) -> dict:
     ref, t_grow, tau_grow = _error_growth(t_run, xi_run[:, w], tau_e[run, w])
     stale = result.column("stale").astype(np.int64)
     stale_bits = [(f"drive{i + 1}", 1 << i) for i in range(n)] + [("emg", 1 << n)]
-    q_true = np.stack([result.truth_column(f"q{i + 1}") for i in range(n)], axis=1)
-    dq_true = np.stack([result.truth_column(f"dq{i + 1}") for i in range(n)], axis=1)
-    q_lo, q_hi = np.min(q_true, axis=0), np.max(q_true, axis=0)
-    dq_peak = np.max(np.abs(dq_true), axis=0)
+    # the envelope is the plant's true motion: a recording without truth (the controller's own,
+    # or a recorder's without a plant) has no envelope figures, and says so
+    truth = result.truth.ndim == 2 and result.truth.shape[0] > 0
+    if truth:
+        q_true = np.stack([result.truth_column(f"q{i + 1}") for i in range(n)], axis=1)
+        dq_true = np.stack([result.truth_column(f"dq{i + 1}") for i in range(n)], axis=1)
+        q_lo, q_hi = np.min(q_true, axis=0), np.max(q_true, axis=0)
+        dq_peak = np.max(np.abs(dq_true), axis=0)
 
     m.update({
         "error_space": _error_space(name, cfg),
@@ -229,14 +233,15 @@ def metrics(result: RunResult, cfg: Config) -> dict:
         "cycles_u_at_or_beyond_T": at_limit, "u_bound_24": list(u_bound),
         "max_abs_qe": qe, "max_abs_dqe": dqe, "max_abs_ddqe": ddqe,
         "max_abs_tau_e": [_f(v) for v in tau_e_peak],
-        "max_abs_tau_e_truth": [_f(np.max(np.abs(result.truth_column(f"tau_e{i + 1}")))) for i in range(n)],
+        "max_abs_tau_e_truth": [_f(np.max(np.abs(result.truth_column(f"tau_e{i + 1}")))) for i in range(n)]
+                               if truth else None,
         "error_growth_definition": ERROR_GROWTH_DEFINITION,
         "error_growth_reference_abs_xi2": _f(ref) if ref is not None else None,
         "error_growth_time_s": t_grow, "error_growth_tau_e2_nm": tau_grow,
         "stale_cycles": int(np.count_nonzero(stale)),
         "stale_cycles_by_input": {k: int(np.count_nonzero(stale & bit)) for k, bit in stale_bits},
-        "q_range": [[_f(q_lo[i]), _f(q_hi[i])] for i in range(n)],
-        "max_abs_dq": [_f(v) for v in dq_peak],
+        "q_range": [[_f(q_lo[i]), _f(q_hi[i])] for i in range(n)] if truth else None,
+        "max_abs_dq": [_f(v) for v in dq_peak] if truth else None,
     })
 
     bounds = []
@@ -257,7 +262,7 @@ def metrics(result: RunResult, cfg: Config) -> dict:
     for i in range(n):
         bounds.append(_bound("emg", name, f"(12) |tau_e{i + 1}| <= M_e{i + 1}", tau_e_peak[i], M_e[i],
                              tau_e_peak[i] <= M_e[i] + _TOL, "Nm"))
-    for i, (lo, hi) in enumerate(cfg.position_limits):
+    for i, (lo, hi) in enumerate(cfg.position_limits if truth else ()):
         # report the side with the smaller margin (the exceeded one, if any)
         low_side = q_lo[i] - lo < hi - q_hi[i]
         worst, limit = (q_lo[i], lo) if low_side else (q_hi[i], hi)
@@ -274,6 +279,7 @@ def metrics(result: RunResult, cfg: Config) -> dict:
     m["violations"] = [say(b) for b in bounds if not b["ok"] and b["binding"]]
     m["observations"] = [say(b) + " (not claimed by this controller)" for b in bounds
                          if not b["ok"] and not b["binding"]]
+    m["unchecked"] = [] if truth else ["the envelope (q, dq): no plant truth was recorded"]
     return m
 
 
@@ -407,6 +413,7 @@ def _markdown(doc: dict, per: dict, cfg: Config) -> str:
     for n, m in per.items():
         verdict = "FAIL" if m["violations"] else "PASS"
         end = f"; the run ended in FAULT after {m['duration_s']:.3f} s: {m['fault']}" if m.get("fault") else ""
+        end += "".join(f"; not checked: {what}" for what in m.get("unchecked", ()))
         L.append(f"- **{_label(n)}: {verdict}** ({len(m['violations'])} violated, "
                  f"{len(m['observations'])} exceeded but not claimed{end})")
     L.append("")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -187,6 +188,27 @@ def test_metrics_of_an_empty_run(cfg):
     empty = RunResult("jsic", np.zeros((0, len(STATE_FIELDS))), np.zeros((0, len(TRUTH_FIELDS))))
     m = report.metrics(empty, cfg)
     assert m["cycles"] == 0 and not report.bounds_violated(m)
+
+
+def test_metrics_of_four_joints_without_plant_truth():
+    """A recording of the controller alone (its own black box, a recorder without a plant) of
+    config/exo4dof.yaml: the metrics of its 4 joints, the envelope left unchecked, not crashed on."""
+    from rtexo import fields
+    exo = load_config(Path(__file__).resolve().parents[1] / "config" / "exo4dof.yaml")
+    names, truth_names = fields.for_config(exo)
+    t = np.arange(3000) * exo.cycle.dt
+    state = np.zeros((len(t), len(names)))
+    state[:, names.index("t")] = t
+    state[:, names.index("state")] = State.RUNNING
+    state[:, names.index("u3")] = state[:, names.index("tau3")] = 2.5 * np.sin(t)
+    run = RunResult("jsic", state, np.zeros((0, len(truth_names))), {}, 0.0, {}, [], names, truth_names)
+    m = report.metrics(run, exo)
+    assert m["running_cycles"] == 3000 and len(m["max_abs_u"]) == 4
+    assert m["max_abs_u"][2] == pytest.approx(2.5 * np.abs(np.sin(t)).max())
+    assert m["q_range"] is None and m["max_abs_dq"] is None and m["max_abs_tau_e_truth"] is None
+    assert m["unchecked"] == ["the envelope (q, dq): no plant truth was recorded"]
+    assert not [b for b in m["bounds"] if b["kind"] == "envelope"]
+    assert "clamp |tau4| <= T4" in [b["name"] for b in m["bounds"]] and not report.bounds_violated(m)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -80,6 +80,23 @@ def _read(path: str, allow_truncated: bool) -> RunResult:
         return read_run(path, allow_truncated=True)
 
 
+def _config_for(args, results) -> Config:
+    """--config, else the config the first recording was made with; a UsageError when the
+    recordings' joints are not the config's (a recorder's file names no config: the paper's
+    would report 2 of a 4-joint arm's joints)."""
+    from rtexo.fields import joint_count
+    try:
+        cfg = load_config(args.config) if args.config else _config_of(args.runs[0])
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    for path, result in zip(args.runs, results):
+        n = joint_count(result.state_fields)
+        if n != cfg.n_joints:
+            raise UsageError(f"{path}: its samples are of {n} joints, the config {cfg.source} has {cfg.n_joints}; "
+                             "pass --config with the run's config")
+    return cfg
+
+
 def _config_of(path: str) -> Config:
     """The config a recording was made with, or the default config if that file is gone."""
     from rtexo.recording import read_meta
@@ -129,7 +146,7 @@ def cmd_export(args) -> int:
 
 def cmd_report(args) -> int:
     results = [_read(run, args.allow_truncated) for run in args.runs]
-    cfg = _config_of(args.runs[0])
+    cfg = _config_for(args, results)
     from rtexo.report import write_reports
     out = _out_dir(args)
     try:
@@ -142,7 +159,7 @@ def cmd_report(args) -> int:
 
 def cmd_plot(args) -> int:
     results = [_read(run, args.allow_truncated) for run in args.runs]
-    cfg = _config_of(args.runs[0])
+    cfg = _config_for(args, results)
     from rtexo.figures import write_figures
     out = _out_dir(args)
     try:
@@ -326,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                         "(several: compared side by side).")
         p.add_argument("runs", nargs="+", metavar="RUN.mcap", help="recordings")
         p.add_argument("--out", metavar="DIR", help="output folder (default: the first recording's folder)")
+        p.add_argument("--config", metavar="FILE", help="the run's config (default: the one the first recording "
+                                                        "names, else config/paper.yaml)")
         p.add_argument("--allow-truncated", action="store_true", help=truncated_help)
         p.set_defaults(func=func)
 
