@@ -304,16 +304,39 @@ def exo_fields(cfg):
     return fields.for_config(cfg)[0]
 
 
-@pytest.mark.slow
 @pytest.mark.realtime
-@pytest.mark.xfail(strict=True, reason="rtexo/telemetry.py packs state and truth batches with the paper's fixed "
-                                       "STATE_FIELDS / TRUTH_FIELDS widths (FIELDS[kind]): sim-plant run of a "
-                                       "4-joint config fails 'pack_into expected 12 items for packing (got 22)', "
-                                       "and tools/recorder.py records with the paper's fields")
-def test_rehearse_runs_the_exoskeleton(tmp_path):
-    res = rtexo("rehearse", "--config", "config/exo4dof.yaml", "--duration", "5", "--out", str(tmp_path / "r"))
-    assert res.returncode == 0, res.stderr[-2000:]
+def test_rehearse_runs_the_exoskeleton(tmp_path, capsys):
+    """rtexo rehearse of the 4-joint arm, plant, controller and recorder as processes: the
+    telemetry batches name their 62 state and 22 truth fields (rtexo.telemetry, format version
+    2), so the recorder's file, the merged run and its export carry the arm's fields. Lockstep:
+    every cycle of the 1 s is there (500 at 500 Hz)."""
+    from mcap.reader import make_reader
+    from rtexo import fields
     from rtexo.recording import read_run
-    run = read_run(tmp_path / "r" / "run.mcap")
-    assert run.state_fields == exo_fields(load_config(EXO_YAML))
-    _bounds(run, load_config(EXO_YAML))
+    from rtexo_tools.telemetry import main as telemetry
+    exo = load_config(EXO_YAML)
+    out = tmp_path / "r"
+    res = rtexo("rehearse", "--config", "config/exo4dof.yaml", "--mode", "lockstep", "--duration", "1",
+                "--out", str(out), "--no-figures", "--quiet")
+    assert res.returncode == 0, res.stderr[-2000:]
+    state_names, truth_names = fields.for_config(exo)
+    recorder = json.loads((out / "raw" / "recorder.json").read_text())
+    assert recorder["files"] == [str(out / "raw" / "telemetry.mcap")]        # one part: named before writing
+    assert recorder["fields"] == {"state": list(state_names), "truth": list(truth_names)}
+    assert recorder["state"]["lost"] == 0 and recorder["unnamed"] == {"state": 0, "truth": 0} and not recorder["bad"]
+    with open(out / "raw" / "telemetry.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {c.topic: list(json.loads(summary.schemas[c.schema_id].data)["properties"])
+               for c in summary.channels.values() if c.topic.endswith(("/state", "/truth"))}
+    assert schemas == {"rtexo/exo4dof/state": [*state_names, "seq"], "rtexo/exo4dof/plant/truth": [*truth_names, "seq"]}
+    run = read_run(out / "run.mcap")
+    assert run.state_fields == exo_fields(exo) and run.truth_fields == truth_names
+    running = run.column("state") == 3
+    assert running.sum() == round(1.0 / exo.cycle.dt)
+    assert run.truth.shape[0] >= running.sum()               # the plant's truth, aligned by cycle
+    _bounds(run, exo)
+    document = json.loads((out / "report.json").read_text())
+    assert len(document["controllers"]["jsic"]["max_abs_u"]) == 4
+    assert telemetry(["export", str(out / "run.mcap"), "--truth", "--csv", "-"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == ",".join(truth_names) and len(lines) == 1 + run.truth.shape[0]
