@@ -283,16 +283,39 @@ def _numpy_scalar(value):
 
 
 class _Channel:
-    """One sample topic: its channel id, field names (``seq`` last) and the integer fields."""
+    """One sample topic: its channel id, field names (``seq`` last) and the integer fields. The
+    channel is registered with its first message (or at the file's close), so its fields can
+    still change until then: a recorder learns them from the stream (rtexo.telemetry)."""
 
-    def __init__(self, writer: Writer, topic: str, schema: dict, names: Sequence[str]):
-        schema_id = writer.register_schema(schema["title"], "jsonschema", json.dumps(schema, indent=1).encode())
-        self.id = writer.register_channel(topic, "json", schema_id)
-        self.topic = topic
+    def __init__(self, writer: Writer, topic: str, schema_of, names: Sequence[str]):
+        self._writer, self.topic, self._schema_of = writer, topic, schema_of
+        self._id: int | None = None
+        self.count = 0
+        self.rename(names)
+
+    def rename(self, names: Sequence[str]) -> None:
+        if self._id is not None:
+            raise RecordingError(f"{self.topic}: its channel is written with fields {','.join(self.names[:-1])}; "
+                                 "they cannot change")
         self.names = (*names, "seq")
         integers = fields.int_fields(names)
         self.int_names = tuple(n for n in names if n in integers)
-        self.count = 0
+
+    @property
+    def written(self) -> bool:
+        return self._id is not None
+
+    @property
+    def id(self) -> int:
+        return self.register()
+
+    def register(self) -> int:
+        if self._id is None:
+            schema = self._schema_of(self.names[:-1])
+            schema_id = self._writer.register_schema(schema["title"], "jsonschema",
+                                                     json.dumps(schema, indent=1).encode())
+            self._id = self._writer.register_channel(self.topic, "json", schema_id)
+        return self._id
 
 
 class _ChunkFlushingFile:
@@ -351,8 +374,8 @@ class RunWriter:
         self._writer.start(library=f"rtexo {__version__}")
         meta = {"robot": robot, **meta, "epoch_ns": self.epoch_ns}
         self._writer.add_metadata(META_RECORD, {"json": json.dumps(meta, default=str)})
-        self._state = _Channel(self._writer, state_topic(robot), state_schema(state_fields), state_fields)
-        self._truth = _Channel(self._writer, truth_topic(robot), truth_schema(truth_fields), truth_fields)
+        self._state = _Channel(self._writer, state_topic(robot), state_schema, state_fields)
+        self._truth = _Channel(self._writer, truth_topic(robot), truth_schema, truth_fields)
         schema_id = self._writer.register_schema("rtexo.Event", "jsonschema", EVENT_SCHEMA)
         self._event_channel = self._writer.register_channel(event_topic(robot), "json", schema_id)
         schema_id = self._writer.register_schema(LOG_SCHEMA["title"], "jsonschema", json.dumps(LOG_SCHEMA).encode())
@@ -492,11 +515,25 @@ class RunWriter:
         if self._pose is not None and channel is self._pose_channel:
             self._add_pose(sample, stamp)
 
+    def set_fields(self, *, state_fields: Sequence[str] | None = None,
+                   truth_fields: Sequence[str] | None = None) -> None:
+        """The fields of the state or truth topic, while it has no sample yet (RecordingError
+        once it has)."""
+        for channel, names in ((self._state, state_fields), (self._truth, truth_fields)):
+            if names is not None and tuple(names) != channel.names[:-1]:
+                channel.rename(names)
+
+    def fields_written(self, kind: str) -> bool:
+        """Whether the ``kind`` ("state" or "truth") topic's fields are fixed: it has a sample."""
+        return (self._state if kind == "state" else self._truth).written
+
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         try:
+            for channel in (self._state, self._truth):      # a file always names both topics' fields
+                channel.register()
             self._writer.finish()
         finally:
             self._file.close()

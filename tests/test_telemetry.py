@@ -49,9 +49,9 @@ def _kill(*procs):
 def test_batches_round_trip():
     samples = [tuple(float(i * 100 + j) for j in range(len(STATE_FIELDS))) for i in range(3)]
     payload = telemetry.encode_batch(telemetry.KIND_STATE, 41, samples)
-    kind, seq0, rows = telemetry.decode_batch(payload)
-    assert (kind, seq0, rows) == (telemetry.KIND_STATE, 41, samples)
-    for bad in (payload[:5], payload[:-1], b"\x02" + payload[1:]):
+    kind, seq0, rows, names = telemetry.decode_batch(payload)
+    assert (kind, seq0, rows, names) == (telemetry.KIND_STATE, 41, samples, STATE_FIELDS)
+    for bad in (payload[:5], payload[:-1], b"\x01" + payload[1:]):
         with pytest.raises(ValueError):
             telemetry.decode_batch(bad)
 
@@ -80,7 +80,7 @@ def test_state_is_published_every_cycle_and_estop_faults_within_5ms(tmp_path):
     keys = telemetry.keys("paper2dof")
 
     def on_state(sample):
-        kind, seq0, rows = telemetry.decode_batch(bytes(sample.payload.to_bytes()))
+        kind, seq0, rows, _ = telemetry.decode_batch(bytes(sample.payload.to_bytes()))
         got["seqs"].extend(range(seq0, seq0 + len(rows)))
 
     def on_truth(sample):

@@ -10,9 +10,10 @@ Fields: the batches name their fields (rtexo.telemetry: a publisher's first batc
 NAMES_EVERY-th), and the recording's channels are opened with those names (RunWriter's
 state_fields, truth_fields), so a 4-joint arm's recording has its 4-joint schema. A batch that
 comes before its stream's names (a recorder that joins a running publisher) waits for them,
-0.1 s at most at 1 kHz. A stream whose names are not known yet when a part opens gets the fields
-the other stream's joint count implies (rtexo.fields); if its names differ, the part is opened
-again while it is still empty, else the next part begins.
+0.1 s at most at 1 kHz. A part's state and truth channels are registered with their first sample
+(or at the part's close), so they take the names that came by then, whatever other messages the
+part already holds; a stream whose names never came gets the fields the other stream's joint
+count implies (rtexo.fields). Samples of other fields than their channel's begin the next part.
 
 Time (SPEC section 7): log_time is the wall clock of the controller's network, as in the
 controller's own recording. The controller's 1 Hz timing messages carry ``epoch_ns`` (the wall
@@ -95,6 +96,9 @@ class SequenceCount:
                 "last_seq": self.last_seq, "restarts": self.restarts}
 
 
+_TOPIC_KIND = {KIND_STATE: "state", KIND_TRUTH: "truth"}
+
+
 def part_path(out: Path, index: int) -> Path:
     """FILE.mcap, then FILE-001.mcap, FILE-002.mcap, ..."""
     return out if index == 0 else out.with_name(f"{out.stem}-{index:03d}{out.suffix}")
@@ -148,27 +152,28 @@ class RotatingRecording:
         return field_names.truth_fields(n) if kind == KIND_TRUTH else field_names.state_fields(n, 0)
 
     def name(self, kind: int, names: tuple[str, ...]) -> None:
-        """``kind``'s stream has these fields: a part that has others for either stream is
-        opened again while it holds no message, else the next part begins."""
+        """``kind``'s stream has these fields: the part's channels take them (and the other
+        stream's, if it implies others) while they hold no sample (RunWriter registers a
+        channel with its first one); a channel with samples of other fields begins the next part."""
         if self._named.get(kind) == names:
             return
         self._named[kind] = names
-        if all(self.part_fields[k] == self.fields_of(k) for k in self.part_fields):
+        wanted = {k: self.fields_of(k) for k in self.part_fields}
+        changed = {k: f for k, f in wanted.items() if f != self.part_fields[k]}
+        if any(self.writer.fields_written(_TOPIC_KIND[k]) for k in changed):
+            self.writer.close()
+            self._open()
             return
-        self.writer.close()
-        if self._first_message_at is None:
-            self.paths.pop()
-        self._open()
+        self.writer.set_fields(state_fields=changed.get(KIND_STATE), truth_fields=changed.get(KIND_TRUTH))
+        self.part_fields.update(changed)
 
-    def restart(self, clock: RunClock, fields: dict[int, tuple[str, ...]] | None = None) -> None:
-        """Go on with ``clock`` (and the streams' ``fields`` known by then): the current part
-        again if it holds no message yet (a file opened before the clock was known), else the
-        next part."""
+    def restart(self, clock: RunClock) -> None:
+        """Go on with ``clock``: the current part again if it holds no message yet (a file
+        opened before the clock was known), else the next part."""
         self.writer.close()
         if self._first_message_at is None:
             self.paths.pop()
         self.clock = clock
-        self._named.update(fields or {})
         self._open()
 
     def _before_message(self) -> None:
@@ -343,13 +348,7 @@ class Recorder:
         self.clock = clock
         self.clocks += 1
         self._epoch_alone = None
-        # the part opens with the fields of the held batches: named while it is empty, a stream's
-        # fields that came after an event would begin another part (rehearse reads the first)
-        fields: dict[int, tuple[str, ...]] = {}
-        for what, body, _, _, _ in self._pending or ():
-            if what == "batch":
-                fields.setdefault(body[0], body[3])
-        self.recording.restart(clock, fields)
+        self.recording.restart(clock)
         pending, self._pending = self._pending, None
         for what, body, t, _, _ in pending or ():
             self._write(what, body, t)
