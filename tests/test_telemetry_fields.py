@@ -244,3 +244,26 @@ def test_batches_whose_names_never_come_are_counted_not_recorded(sessions, tmp_p
     assert f"rtexo/{ROBOT}/state" not in seqs and seqs[f"rtexo/{ROBOT}/plant/truth"] == list(range(100))
     # the state channel is opened with the fields the truth's 4 joints imply, not the paper's
     assert fields.joint_count(schemas[f"rtexo/{ROBOT}/state"]) == 4
+
+
+def test_tail_shows_every_joint_of_the_stream():
+    from rtexo_tools.tail import TailError, choose_fields, parse_fields
+    assert choose_fields(KIND_STATE, None, STATE4) == ("t", "k", "q1", "q2", "q3", "q4", "qd1", "qd2", "qd3", "qd4",
+                                                       "tau1", "tau2", "tau3", "tau4")
+    assert choose_fields(KIND_STATE, None, fields.STATE_FIELDS) == ("t", "k", "q1", "q2", "qd1", "qd2", "tau1", "tau2")
+    chosen = parse_fields(KIND_STATE, "t,q3,emg_status3")          # a 4-joint arm's, before its names came
+    assert choose_fields(KIND_STATE, chosen, STATE4) == ("t", "q3", "emg_status3")
+    with pytest.raises(TailError, match="the stream has no q3, emg_status3; its fields are t,k,q1,q2,dq1"):
+        choose_fields(KIND_STATE, chosen, fields.STATE_FIELDS)
+
+
+def test_a_run_writer_takes_fields_until_its_first_sample(tmp_path):
+    from rtexo.recording import RecordingError, RunWriter
+    with RunWriter(tmp_path / "a.mcap", {}, ROBOT) as writer:
+        writer.add_event((0, "info", "before any sample"), 0.0)
+        writer.set_fields(state_fields=STATE4, truth_fields=TRUTH4)
+        writer.add_state(sample(STATE4, 0))
+        with pytest.raises(RecordingError, match="rtexo/exo4dof/state: its channel is written with fields t,k,q1"):
+            writer.set_fields(state_fields=fields.STATE_FIELDS)
+    run = read_run(tmp_path / "a.mcap")             # the truth topic named though it has no sample
+    assert run.state_fields == STATE4 and run.truth_fields == TRUTH4 and run.truth.shape == (0, len(TRUTH4))
