@@ -145,7 +145,9 @@ class PlantNode:
         n = self.overflow
         gap = (counter - self._counter) % n if n and counter and self._counter else 1
         self.gap = gap or n                        # the SYNCs since the last one received
-        counted = None if self.k is None else self.k + gap
+        # counted on from the cycle of the last SYNC received, not from the cycles the plant has
+        # run on its own clock since (those are part of the counter's jump)
+        counted = None if self.k is None else self.k - self.own_clock_cycles + gap
         if self._time_k is not None:
             k, self._time_k = self._time_k, None
             if not self.aligned or counted is None or abs(k - counted) <= self.time_tolerance:
@@ -169,9 +171,9 @@ class PlantNode:
                 # answer with what is there now and the cycle count stays
                 self.own_clock_cycles = 0
                 return self._deliver(counter), None
-            steps = min(self.gap, k - self.k)      # the cycles to integrate: by the SYNC counter (a
-            if self.own_clock_cycles:              # first TIME relabels the count, it adds no time)
-                steps = max(1, steps - self.own_clock_cycles)
+            # the cycles to integrate: up to the SYNC's cycle from the plant's (those run on the
+            # own clock are done; a first TIME relabels the count above, it adds no time)
+            steps = k - self.k
             for j in range(steps):
                 if j or not self._advanced:
                     self._step()                    # the cycles whose SYNC was missed, and the last

@@ -67,6 +67,40 @@ def test_a_plant_that_missed_the_first_300_syncs_names_the_masters_cycle():
     assert c.state == State.FAULT and "EMCY 0x1000" in c.fault_reason
 
 
+def test_a_plant_that_ran_on_its_own_clock_takes_the_masters_cycle_when_sync_resumes():
+    """The controller stops (SIGSTOP, a stall) for 120 cycles; after its silence limit the plant
+    runs on its own clock for 110 of them (the arm and the drives' protections go on,
+    run_without_sync). The first SYNC back, SYNC(k0 + 120), is cycle k0 + 120 for the plant too:
+    the cycles it already ran on its own clock are not counted a second time from the SYNC
+    counter's jump (they were: the plant then ran 110 cycles ahead of the master for the rest of
+    the run, and a quick stop after the stall showed 100 cycles late in its truth)."""
+    pair = NodePair()
+    c, p = pair.c, pair.p
+
+    def cycle(k):
+        answers = []
+        for can_id, data in c.sync(k):
+            answers += p.on_frame(can_id, data)
+        p.advance()
+        for can_id, data in answers:
+            c.receive(can_id, data)
+        for can_id, data in c.update(k):
+            p.on_frame(can_id, data)
+
+    k0 = 350                                   # past a TIME (every 100th SYNC): the plant is aligned
+    for k in range(k0 + 1):
+        cycle(k)
+    assert p.aligned and p.k == k0
+    p.run_without_sync(110)                    # the master is silent; the plant's own clock runs on
+    assert p.k == k0 + 110
+    q_before = list(p.arm.q)
+    for k in range(k0 + 120, k0 + 130):
+        cycle(k)
+        assert p.k == k, f"expected the plant at the master's cycle {k} after the resumed SYNC, it is at {p.k}"
+        assert p.truth()[1] == k
+    assert p.arm.q != q_before                 # the world went on over the 10 cycles not run on its own clock
+
+
 def _port() -> int:
     return random.randint(20000, 59999)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import can
 import pytest
+import stalls
 
 from rtexo.fieldbus import cia301
 from rtexo.runtime import LoopStats, _summary
@@ -81,6 +82,13 @@ def test_three_seconds_at_1khz(tmp_path):
         listener.shutdown()
         plant.terminate()
         plant.wait(timeout=10)
+    # this run's stall log is its own file: what the controller's loop recorded there is the
+    # evidence conftest reruns a failure on (the plant's 50 ms is the test's own freeze)
+    lines = [line.split() for line in stall_log.read_text().splitlines()] if stall_log.exists() else []
+    own = [float(ms) for _, ms, _, who in lines if who == "rtexo"]
+    plant_ms = [float(ms) for _, ms, _, who in lines if who == "sim-plant"]
+    if own:
+        stalls.note(max(own))
     assert ctrl.returncode == 0, err
     cycles, skipped, overruns = stats["cycles"], stats["skipped"], stats["overruns"]
     # every executed cycle sent one SYNC (plus the few of the final linger)
@@ -98,9 +106,6 @@ def test_three_seconds_at_1khz(tmp_path):
     assert cycles + skipped >= 3000, f"expected >= 3000 cycles run or skipped, got {cycles} + {skipped}"
     # the stall log: one line per overrun of the controller's loop (each skipped at least a
     # cycle), and the plant's own line for the 50 ms it was frozen
-    lines = [line.split() for line in stall_log.read_text().splitlines()] if stall_log.exists() else []
-    own = [float(ms) for _, ms, _, who in lines if who == "rtexo"]
-    plant_ms = [float(ms) for _, ms, _, who in lines if who == "sim-plant"]
     assert len(own) == overruns and overruns <= skipped, \
         f"expected one stall line per overrun ({overruns}, {skipped} cycles skipped), got {len(own)}"
     assert plant_ms and max(plant_ms) >= 45.0, \
