@@ -41,8 +41,10 @@ compare: setup
 paper: setup
 	$(BIN)/python -m rtexo.paper
 
+# two workers (pytest-xdist): the tests on the 1 kHz schedule one after another in one of them
+# (tests/conftest.py, group "realtime"), the in-process tests in the other
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 test-slow: setup
 	$(BIN)/python -m pytest -q -m slow

@@ -68,6 +68,21 @@ def pc(cfg):
 
 _RERUNS: list[str] = []
 
+# `make test` runs two pytest workers (pytest-xdist, --dist loadgroup). Every test that runs
+# processes on the 1 kHz schedule (the `realtime` marker, and the files below whose tests do so
+# in part) is in one group, run one after another in one worker: two realtime runs at once on two
+# cores would take each other's CPU. The other worker runs the in-process tests (simulate, math,
+# configs, lockstep), at normal priority, while the services' loops run SCHED_FIFO: for them it
+# is a CPU-bound neighbour, which they must ride anyway.
+REALTIME_FILES = {"test_alignment.py", "test_interop.py", "test_exo4dof.py", "test_foxglove.py", "test_logs.py",
+                  "test_operations.py", "test_replay_real.py", "test_systemd_units.py", "test_rehearse.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("realtime") is not None or item.path.name in REALTIME_FILES:
+            item.add_marker(pytest.mark.xdist_group("realtime"))
+
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "realtime: real processes on a 1 kHz schedule; run once more "
@@ -76,13 +91,16 @@ def pytest_configure(config):
     import subprocess
     import sys
     import tempfile
+    from rtexo.stall_log import ENV
+    if hasattr(config, "workerinput"):        # an xdist worker: the session's log, set by its controller
+        stalls._session["stall_log"] = os.environ.get(ENV)
+        return
     fd, path = tempfile.mkstemp(prefix="rtexo-stalls-", suffix=".txt")
     os.close(fd)
     stalls._witness["path"] = path
     fd, log = tempfile.mkstemp(prefix="rtexo-process-stalls-", suffix=".txt")
     os.close(fd)
     stalls._session["stall_log"] = log
-    from rtexo.stall_log import ENV
     os.environ[ENV] = log                     # every process the tests start records its stalls
     stalls._witness["proc"] = subprocess.Popen(
         [sys.executable, str(Path(__file__).with_name("stall_witness.py")), path],
@@ -90,6 +108,8 @@ def pytest_configure(config):
 
 
 def pytest_unconfigure(config):
+    if hasattr(config, "workerinput"):
+        return
     proc = stalls._witness.get("proc")
     if proc is not None and proc.poll() is None:
         proc.kill()
@@ -112,15 +132,22 @@ def pytest_runtest_protocol(item, nextitem):
     failed = any(r.failed for r in reports if r.when == "call")
     stall = stalls.longest(t0, time.monotonic()) if failed else 0.0
     if failed and stall > stalls.STALL_MS:
-        _RERUNS.append(f"{item.nodeid}: failed while its processes recorded a stall of {stall:.0f} ms, "
-                       "run once more")
+        rerun = f"{item.nodeid}: failed while its processes recorded a stall of {stall:.0f} ms, run once more"
         item._initrequest()                    # fresh fixtures for the second run
         stalls.reset()
         reports = runtestprotocol(item, nextitem=nextitem, log=False)
+        for report in reports:
+            if report.when == "call":
+                report.user_properties.append(("host_stall_rerun", rerun))
     for report in reports:
         item.ihook.pytest_runtest_logreport(report=report)
     item.ihook.pytest_runtest_logfinish(nodeid=item.nodeid, location=item.location)
     return True
+
+
+def pytest_runtest_logreport(report):
+    # in the process that prints the summary (the xdist controller, or the only process)
+    _RERUNS.extend(value for name, value in report.user_properties if name == "host_stall_rerun")
 
 
 def pytest_terminal_summary(terminalreporter):

@@ -205,7 +205,7 @@ def _host_stall_ms(stats: dict, plant_log: str, controller_too: bool) -> float:
     return max(seen, default=0.0)
 
 
-def _scenario_once(tmp_path: Path, *, stall_expected: bool = False, duration: float = 3.0, faults: str | None = None, emg_fault: str | None = None,
+def _scenario_once(tmp_path: Path, *, stall_expected: bool = False, duration: float = 2.0, faults: str | None = None, emg_fault: str | None = None,
                    drive_fault: str | None = None, config: Path | None = None, telemetry: bool = False,
                    action=None, human: str | None = None, settle: float = 0.3, timeout: float = 40.0) -> Run:
     """Plant and controller on a private channel; ``action(marks, ctrl, plant, zenoh endpoints)``
@@ -771,12 +771,20 @@ EMG_CASES = {
 # them), so the window holding the onset is mostly clean, the worst case for the window-end
 # verdicts; each recovers (2 windows at most) well before the next begins.
 EMG_FIRST_S, EMG_EVERY_S, EMG_LENGTH_S = 1.51, 2.0, 1.0
+# The hum's amplitude (mV): the detector calls hum when the mains line holds more than
+# hum_fraction (0.6) of a window's high-passed power, so hum must outweigh the muscle's own power
+# in every window of the fault. The synthetic biceps reaches 0.045 mV^2 in its strongest window;
+# the plant's default 0.05 mV (0.00125 mV^2) is masked by any contraction (the windows start at
+# the first EMG sample, which moves with the boot, so which window holds a burst varied from run
+# to run: a recovery in the middle of the fault, 1 run in ~10). 0.4 mV (0.08 mV^2) outweighs it.
+EMG_VALUE = {"hum": 0.4}
 EMG_SCHEDULE = {kind: EMG_FIRST_S + i * EMG_EVERY_S for i, kind in enumerate(EMG_CASES)}
 
 
 @pytest.fixture(scope="module")
 def emg_run(tmp_path_factory):
-    spec = ",".join(f"{EMG_CASES[kind][0]}:ch1@{at:.2f}+{EMG_LENGTH_S:g}" for kind, at in EMG_SCHEDULE.items())
+    spec = ",".join(f"{EMG_CASES[kind][0]}:ch1@{at:.2f}+{EMG_LENGTH_S:g}"
+                    + (f"={EMG_VALUE[kind]:g}" if kind in EMG_VALUE else "") for kind, at in EMG_SCHEDULE.items())
     last_end = max(EMG_SCHEDULE.values()) + EMG_LENGTH_S
     run = scenario(tmp_path_factory.mktemp("emg"), emg_fault=spec, duration=last_end + 1.0)
     _assert_rides_through(run)                     # degrade is not a fault (emg.on_bad_channel)

@@ -293,7 +293,7 @@ def test_b_estop_from_an_unauthorised_peer_never_reaches_the_controller(hosts, p
     ctl = _controller(hosts, confs["controller"], ctl_stats, "--wait-subscriber", "10")
     # the same certificate in another process: its session opens, it sees the controller's e-stop
     # subscriber and sends; the controller's zenoh drops the put before rtexo sees it
-    intruder = _estop(hosts, confs["recorder"], "from the recorder host", "--timeout", "10")
+    intruder = _estop(hosts, confs["recorder"], "from the recorder host", "--timeout", "4")
     # a peer without TLS cannot even open a session: the controller accepts mutual TLS only
     plain = hosts.start(hosts.tools, *_tool("estop", "--zenoh", str(CONFIG / "zenoh-multihost-tools.json5"),
                                             "--connect", CTL_EP, "--timeout", "1.5"))

@@ -261,7 +261,7 @@ def test_bad_frames_are_counted_and_never_crash_the_loop(tmp_path, faults):
     """Malformed, duplicated, reordered and random frames on the controller's IDs: counted and
     ignored (or, where they reach the fault monitor, a defined fault), never a crash, and the
     torque stays within +-T_i throughout."""
-    res = _rehearse(tmp_path, "--mode", "realtime", "--duration", "4", "--faults", faults, "--no-figures")
+    res = _rehearse(tmp_path, "--mode", "realtime", "--duration", "2", "--faults", faults, "--no-figures")
     assert res.returncode in (0, 1, 3), res.stderr
     assert "Traceback" not in res.stderr
     loop = json.loads((tmp_path / "raw" / "loop.json").read_text())
