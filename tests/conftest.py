@@ -69,17 +69,17 @@ def pc(cfg):
 _RERUNS: list[str] = []
 
 # `make test` runs two pytest workers (pytest-xdist, --dist loadgroup). Every test that runs
-# processes on the 1 kHz schedule (the `realtime` marker, and the files below whose tests do so
-# in part) is in one group, run one after another in one worker: two realtime runs at once on two
+# processes on the 1 kHz schedule (the `realtime` marker, and the files below) is in one group, run one after another in one worker: two realtime runs at once on two
 # cores would take each other's CPU. The other worker runs the in-process tests (simulate, math,
 # configs, lockstep), at normal priority, while the services' loops run SCHED_FIFO: for them it
 # is a CPU-bound neighbour, which they must ride anyway.
-REALTIME_FILES = {"test_alignment.py", "test_interop.py", "test_exo4dof.py", "test_foxglove.py", "test_logs.py",
-                  "test_operations.py", "test_replay_real.py", "test_systemd_units.py", "test_rehearse.py"}
+REALTIME_FILES = {"test_interop.py"}      # its drives are a sim-plant in realtime mode (a module fixture)
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
+        if item.get_closest_marker("off_schedule") is not None:
+            continue                           # lockstep or in-process, in a file of realtime tests
         if item.get_closest_marker("realtime") is not None or item.path.name in REALTIME_FILES:
             item.add_marker(pytest.mark.xdist_group("realtime"))
 
@@ -87,6 +87,8 @@ def pytest_collection_modifyitems(config, items):
 def pytest_configure(config):
     config.addinivalue_line("markers", "realtime: real processes on a 1 kHz schedule; run once more "
                                        "after a failure that overlapped a host stall")
+    config.addinivalue_line("markers", "off_schedule: no process on the 1 kHz schedule (lockstep, in-process) in "
+                                       "a file of realtime tests: not in the realtime group of make test")
     import os
     import subprocess
     import sys

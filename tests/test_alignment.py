@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from nodes import NodePair
 
@@ -124,6 +125,7 @@ def _wait_for(path: Path, text: str, timeout: float, proc: subprocess.Popen) -> 
     return path.exists() and text in path.read_text(errors="replace")
 
 
+@pytest.mark.realtime
 def test_a_plant_started_after_the_controller_names_the_same_cycles(tmp_path):
     """Between processes, the controller started first (it waits for the boot-ups), the plant a
     second later; lockstep (deterministic), 2.5 s. The plant's truth recording and the

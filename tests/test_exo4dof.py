@@ -304,7 +304,6 @@ def exo_fields(cfg):
     return fields.for_config(cfg)[0]
 
 
-@pytest.mark.realtime
 def test_rehearse_runs_the_exoskeleton(tmp_path, capsys):
     """rtexo rehearse of the 4-joint arm, plant, controller and recorder as processes: the
     telemetry batches name their 62 state and 22 truth fields (rtexo.telemetry, format version

@@ -22,8 +22,7 @@ DT = CFG.cycle.dt
 WINDOW = int(round(CFG.emg.quality.window_s * CFG.emg.sample_rate))
 RAIL = 3.2767                     # the EMG frame's rail (mV); quality.clip_mV = 3.2 sits below it
 
-pytestmark = [pytest.mark.skipif(not CSV.exists(), reason=f"{CSV} is not here (the shared data folder)"),
-              pytest.mark.realtime]   # conftest: run once more after a failure during a host stall
+pytestmark = pytest.mark.skipif(not CSV.exists(), reason=f"{CSV} is not here (the shared data folder)")
 
 
 def _assert_estimate_bounded(tau_e1, tau_e2) -> None:
@@ -91,6 +90,7 @@ def test_spliced_clipping_and_flat_line_are_flagged_within_two_windows(tmp_path)
     assert result.counters["final_state"] == "STOPPED"
 
 
+@pytest.mark.realtime                  # conftest: run once more after a failure during a host stall
 def test_real_emg_over_can_between_processes(tmp_path):
     """The realtime rehearsal's set-up for 5 s: sim-plant replays the file as EMG node 3, the
     controller estimates tau_e from the frames. Its estimate is the plant's (the same pipeline on

@@ -89,6 +89,7 @@ def _export(mcap: Path, csv: Path) -> bytes:
     return csv.read_bytes()
 
 
+@pytest.mark.off_schedule
 def test_lockstep_rehearsal_is_bit_identical_to_simulate(tmp_path):
     """SPEC 3: a lockstep rehearsal over CAN between two processes and the in-process simulation
     of the same config give the same samples, bit for bit."""
@@ -274,6 +275,7 @@ def test_bad_frames_are_counted_and_never_crash_the_loop(tmp_path, faults):
         assert loop["frames_bad"] > 0
 
 
+@pytest.mark.off_schedule
 def test_bad_bus_and_faults_are_usage_errors(tmp_path):
     for args in (["-m", "rtexo", "run", "--bus", "nonsense"], ["-m", "rtexo", "run", "--bus", "udp_multicast:239.1.1.1"],
                  ["-m", "sim_plant", "run", "--faults", "drop=2"], ["-m", "sim_plant", "run", "--bus", "udp_loopback:1.2.3.4"]):

@@ -19,7 +19,9 @@ from rtexo.telemetry import (KIND_STATE, KIND_TRUTH, NAMED, NAMES_EVERY, VERSION
                              StreamDecoder, decode_batch, encode_batch, keys, open_session)
 from rtexo_tools.recorder import Recorder, RotatingRecording
 
-pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+# conftest: run once more after a failure during a host stall; the publishers are in-process
+# (no loop on the 1 kHz schedule): off the realtime group of make test
+pytestmark = [pytest.mark.realtime, pytest.mark.off_schedule]
 
 ROBOT = "exo4dof"
 STATE4 = fields.state_fields(4, 3)          # config/exo4dof.yaml: 4 joints, 3 muscles

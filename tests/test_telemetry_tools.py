@@ -26,7 +26,9 @@ from rtexo.telemetry import (CONFIG_DIR, KIND_STATE, KIND_TRUTH, BatchPublisher,
 from rtexo_tools.recorder import RotatingRecording, SequenceCount
 from rtexo_tools.telemetry import main as telemetry
 
-pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
+# conftest: run once more after a failure during a host stall; the publishers are in-process
+# (no loop on the 1 kHz schedule): off the realtime group of make test
+pytestmark = [pytest.mark.realtime, pytest.mark.off_schedule]
 
 REPO = Path(__file__).resolve().parents[1]
 ROBOT = "paper2dof"
