@@ -2,7 +2,7 @@
 cyclictest for the loop's wake-up jitter, a no-work echo for the sense -> actuate latency, a
 naive numpy loop for the simulation speed. Writes bench/results.json and bench/results.md.
 
-    make bench            # about 2 minutes
+    make bench            # about 6 minutes
     make bench-long       # the same with 10-minute realtime runs
 
 Definitions (all microseconds):
@@ -187,6 +187,12 @@ def main(argv=None) -> int:
     with contextlib.redirect_stdout(buf):
         bench_simulate.main(["--repeat", "3"])
     sim = json.loads(buf.getvalue())
+    print("bench: rtexo sweep (vectorised lanes, one process per run, serial) ...", file=sys.stderr, flush=True)
+    import bench_sweep
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        bench_sweep.main(["--runs", "200", "--process-runs", "2", "--serial-runs", "1"])
+    sweep = json.loads(buf.getvalue())
     from rtexo.busload import load_percent
     from rtexo.config import load_config
     results = {
@@ -209,10 +215,9 @@ def main(argv=None) -> int:
         "latency.anchor_spin_p50_us": an_spin["p50_us"], "latency.anchor_spin_p99_us": an_spin["p99_us"],
         "latency.parts": rt.get("latency_parts"),
         "loop.overruns_after_cycle": rt.get("overruns_after_cycle"),
-        "simulate.seconds": sim["simulate.seconds"], "simulate.naive_seconds": sim["simulate.naive_seconds"],
-        "simulate.speedup_vs_naive": sim["simulate.speedup_vs_naive"],
-        "simulate.naive_core_seconds": sim["simulate.naive_core_seconds"],
-        "simulate.speedup_vs_naive_core": sim["simulate.speedup_vs_naive_core"],
+        **{k: v for k, v in sim.items() if k.startswith("simulate.") and k != "simulate.runs"
+           and k != "simulate.end_to_end_runs"},
+        **sweep,
         "telemetry.put_p99_us": rt.get("put_p99_us"), "telemetry.put_max_us": rt.get("put_max_us"),
         "bus_load.worst_case_percent": round(load_percent(load_config()), 2),
         **fox,
