@@ -41,7 +41,10 @@ def test_every_block_science_quotes_is_the_block_of_results():
 
 def test_results_hold_every_run_and_its_rendering():
     names = {t[0] for t in paper.tasks()}
-    assert names == set(DATA), sorted(names ^ set(DATA))
+    recorded = set(DATA)
+    if not paper.REPLAY.exists():     # a checkout without ../shared/data: make paper would leave the replay runs out
+        recorded = {name for name in recorded if not name.startswith("replay/")}
+    assert names == recorded, sorted(names ^ recorded)
     # the document is a pure function of the figures: rendering them again gives the same text
     # (document() takes the report's metrics; figures() of those is what DATA holds)
     assert (DOCS / "results_mismatch.png").read_bytes()[:4] == b"\x89PNG"
