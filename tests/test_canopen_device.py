@@ -652,6 +652,9 @@ def test_cia301_codecs_agree_with_canopen():
     assert c3.encode_sync(0) == b"" and c3.encode_sync(240) == b"\xf0"
     assert c3.decode_nmt(c3.encode_nmt(c3.NMT_RESET_COMMUNICATION, 5)) == (0x82, 5)
     assert c3.decode_heartbeat(c3.encode_heartbeat(c3.NmtState.PRE_OPERATIONAL)) == 0x7F
+    # CiA 301 defines four states; any other byte (a corrupted frame) is no heartbeat
+    assert [s for s in range(256) if c3.decode_heartbeat(bytes((s,))) is not None] == [0, 4, 5, 0x7F, 0x80, 0x84, 0x85, 0xFF]
+    assert c3.decode_heartbeat(b"\x01") is None and c3.decode_heartbeat(b"\x05\x00") is None
 
 
 def test_eds_errors_are_one_line(tmp_path):

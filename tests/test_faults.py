@@ -179,16 +179,24 @@ HOST_STALL = ("controller loop stalled", "feedback stale", "EMCY 0x8130", "EMCY 
 
 
 def scenario(tmp_path: Path, *, stall_expected: bool = False, **kw) -> Run:
-    """One case (see _scenario_once). The host stalls the whole VM for tens of ms now and then, and
-    a stall past the 100 ms stale limit is a correct FAULT, not a defect of the case: a case that
-    does not provoke one is run once more when it ends in one (and only then). Shorter stalls are
-    noted (run.marks["host_stall_ms"], and stalls.note for the rerun of a failed case)."""
+    """One case (see _scenario_once). The host stalls the whole VM for tens of ms now and then (the
+    witness has seen 80-100 ms), and a stall past the 100 ms stale limit is a correct FAULT, not a
+    defect of the case: a case that does not provoke one is run again when it ends in one and its
+    own processes recorded a stall of at least half the stale limit (the proof that the host took
+    it; a stale FAULT without one stands), up to twice: an 11 s case has met two such stalls in a
+    row. Shorter stalls are noted (run.marks["host_stall_ms"], and stalls.note for the rerun of a
+    failed case)."""
     run = _scenario_once(tmp_path, stall_expected=stall_expected, **kw)
-    if not stall_expected and any(w in run.fault_text() for w in HOST_STALL):
-        again = tmp_path / "again"
+    for attempt in (1, 2):
+        if stall_expected or not any(w in run.fault_text() for w in HOST_STALL) \
+                or run.marks["host_stall_ms"] < 0.5e3 * STALE * DT:      # ms
+            break
+        again = tmp_path / f"again{attempt}"
         again.mkdir()
+        stall_ms = run.marks["host_stall_ms"]
         run = _scenario_once(again, stall_expected=stall_expected, **kw)
-        run.marks["host stall, run again"] = True
+        run.marks["host stall, run again"] = attempt
+        run.marks["host stall before"] = stall_ms
     return run
 
 
@@ -881,6 +889,32 @@ def test_a_late_frame_never_replaces_the_cycles_fresh_one():
     _, sample = b.step()
     assert b.c.drives[0].values[(0x6064, 0)] != raw - 20 and sample[STATE_FIELDS.index("stale")] == 0
     assert b.c.state == State.RUNNING
+
+
+def test_a_corrupted_heartbeat_state_is_refused_not_a_device_that_left_operational():
+    """A heartbeat whose state byte CiA 301 does not define (0x05 with a bit flipped to 0x01, as the
+    corrupt-frames case put on the bus) is a bad frame, counted; a defined non-operational state
+    (0x7F, pre-operational) is a device that left operational: FAULT."""
+    from rtexo.fieldbus import cia301
+    hb = cia301.heartbeat_id(CFG.device("emg").node_id)
+
+    def state_byte(value):
+        def edit(frames):
+            return [(can_id, bytes((value,)) if can_id == hb else data) for can_id, data in frames]
+        return edit
+    b = NodePair().until_running()
+    bad = b.c.counters()["frames_bad"]
+    for _ in range(1000):                             # until the EMG amplifier's heartbeat comes by
+        b.step(state_byte(0x01))
+        if b.c.counters()["frames_bad"] > bad:
+            break
+    assert b.c.counters()["frames_bad"] == bad + 1, "expected the heartbeat with state 0x01 counted as a bad frame"
+    assert b.c.state == State.RUNNING, f"expected RUNNING after a corrupted heartbeat, got {b.c.state.name}"
+    for _ in range(1000):
+        b.step(state_byte(0x7F))
+        if b.c.state == State.FAULT:
+            break
+    assert b.c.state == State.FAULT and "left operational" in b.c.fault_reason, b.c.fault_reason
 
 
 def test_a_flipped_velocity_bit_is_refused_not_a_velocity_fault():

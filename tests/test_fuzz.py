@@ -81,8 +81,8 @@ def _payload(rng: random.Random, length: int, style: int) -> bytes:
 @given(seed=st.integers(0, 2**63), lengths=st.lists(st.integers(0, 16), min_size=1, max_size=6),
        style=st.integers(0, 3))
 def test_decoders_never_raise_and_give_back_what_they_were_given(seed, lengths, style):
-    """Every byte string: None for a wrong length, else values that encode back to the very same
-    bytes (the codecs are exact on their whole domain)."""
+    """Every byte string: None for a wrong length (or a heartbeat of an undefined NMT state), else
+    values that encode back to the very same bytes (the codecs are exact on their whole domain)."""
     rng = random.Random(seed)
     n = 400
     for _ in range(n):
@@ -91,6 +91,9 @@ def test_decoders_never_raise_and_give_back_what_they_were_given(seed, lengths, 
             got = decode(data)
             if len(data) not in lengths_ok:
                 assert got is None, (name, data)
+                continue
+            if name == "heartbeat" and data[0] & 0x7F not in (0x00, 0x04, 0x05, 0x7F):
+                assert got is None, (name, data)     # a state CiA 301 does not define is no heartbeat
                 continue
             assert got is not None, (name, data)
             back = ENCODERS[name](got)

@@ -109,8 +109,16 @@ def encode_heartbeat(state: int) -> bytes:
     return _BYTE[state & 0x7F]
 
 
+_HEARTBEAT_STATES = frozenset(int(s) for s in NmtState)
+
+
 def decode_heartbeat(data: bytes) -> int | None:
-    return data[0] & 0x7F if len(data) == 1 else None
+    """-> the NMT state, or None for a frame that is no heartbeat: another length, or a state CiA
+    301 does not define (a corrupted frame must not read as a device that left operational)."""
+    if len(data) != 1:
+        return None
+    state = data[0] & 0x7F
+    return state if state in _HEARTBEAT_STATES else None
 
 
 # -- SYNC (CiA 301 7.2.5): no data, or a counter 1..0x1019 ---------------------------------
