@@ -21,6 +21,8 @@ Definitions (all microseconds):
   latency.parts splits it (bench_latency.split); anchors: the no-work echo sleeping in select()
   and polling under SCHED_FIFO (rtexo's own setting, docs/timing.md "Polling").
 - telemetry.put_p99_us: zenoh put() of a state batch, inside the loop.
+- exo4dof.loop.compute_p50/p99_us: the live loop's compute of config/exo4dof.yaml (4 drives,
+  3 muscles, pinocchio's model, 500 Hz) in a 10 s realtime run of its own.
 """
 from __future__ import annotations
 
@@ -83,17 +85,19 @@ def cyclictest(seconds: float, then=None) -> tuple[dict, object]:
             "late_500us_per_10k": round(late * 1e4 / max(n, 1), 2)}, between
 
 
-def realtime_run(seconds: float) -> dict:
-    """sim-plant + rtexo run in realtime, with telemetry on, for ``seconds`` of RUNNING."""
+def realtime_run(seconds: float, config: str | None = None) -> dict:
+    """sim-plant + rtexo run in realtime, with telemetry on, for ``seconds`` of RUNNING (of
+    ``config``, default config/paper.yaml)."""
+    cfg_args = ["--config", config] if config else []
     channel = f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"
     zc, zp = (f"tcp/127.0.0.1:{random.randint(20000, 59999)}" for _ in range(2))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        plant = subprocess.Popen([sys.executable, "-m", "sim_plant", "run", "--bus", channel, "--quiet",
+        plant = subprocess.Popen([sys.executable, "-m", "sim_plant", "run", *cfg_args, "--bus", channel, "--quiet",
                                   "--zenoh-listen", zp, "--latency", str(tmp / "cmd.npy")], cwd=ROOT,
                                  stderr=subprocess.DEVNULL)
         time.sleep(1.5)
-        ctrl = subprocess.run([sys.executable, "-m", "rtexo", "run", "--bus", channel, "--duration", str(seconds),
+        ctrl = subprocess.run([sys.executable, "-m", "rtexo", "run", *cfg_args, "--bus", channel, "--duration", str(seconds),
                                "--stats", str(tmp / "loop.json"), "--zenoh-listen", zc, "--quiet"], cwd=ROOT,
                               capture_output=True, text=True, timeout=seconds * 2 + 60)
         plant.terminate()
@@ -177,6 +181,8 @@ def main(argv=None) -> int:
         fox = bench_foxglove.run(8.0, 2)
     except Exception as exc:          # noqa: BLE001 - a failed part is reported, the rest still runs
         fox = {"foxglove.error": f"{type(exc).__name__}: {exc}"}
+    print("bench: the 4-DOF exoskeleton's live loop (config/exo4dof.yaml, 500 Hz) 10 s ...", file=sys.stderr, flush=True)
+    rt4 = realtime_run(10.0, str(ROOT / "config" / "exo4dof.yaml"))
     print("bench: rigid-body models (closed form, URDF, 4-DOF) ...", file=sys.stderr, flush=True)
     import bench_models
     with contextlib.redirect_stdout(io.StringIO()):
@@ -224,8 +230,12 @@ def main(argv=None) -> int:
         "models.simulate_36s": models.get("simulate_36s"),
         "models.per_cycle": models.get("per_cycle"),
         "models.exo4dof_cycle": models.get("exo4dof_cycle"),
+        "exo4dof.loop.compute_p50_us": (rt4.get("compute_us") or {}).get("p50"),
+        "exo4dof.loop.compute_p99_us": (rt4.get("compute_us") or {}).get("p99"),
+        "exo4dof.loop.p99_jitter_us": rt4.get("p99_jitter_us"), "exo4dof.loop.overruns": rt4.get("overruns"),
+        "exo4dof.loop.stale_cycles": rt4.get("stale_cycles"), "exo4dof.error": rt4.get("error"),
         "meta.long": args.long, "meta.seconds": round(time.monotonic() - t_all, 1),
-        "meta.host": os.uname().nodename, "meta.errors": [x["error"] for x in (ct, rt) if "error" in x],
+        "meta.host": os.uname().nodename, "meta.errors": [x["error"] for x in (ct, rt, rt4) if "error" in x],
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
