@@ -62,11 +62,14 @@ def pc(cfg):
 # host stalls: this VM's host takes 3-200 ms from it now and then (ANCHORS.md). A test marked
 # `realtime` (real processes on a 1 kHz schedule) whose call fails while its own processes
 # recorded a stall of more than stalls.STALL_MS (their loops' stall log, or what the test noted of
-# them: tests/stalls.py) is run once more, with fresh fixtures; a failure with no stall of its own
-# processes, or a second failure, stands. Reruns and the witness's view of the host are reported
+# them: tests/stalls.py) is run again, with fresh fixtures, at most MAX_RERUNS times, each time on
+# such a proof; a failure with no stall of its own processes stands. Reruns and the witness's view of the host are reported
 # (a "host stalls" section in the summary).
 
 _RERUNS: list[str] = []
+# a stall proven in the test's own processes each time; the host has stalled the same 11 s case
+# twice in a row (~100 ms each, its controller's own record), so one rerun was not enough
+MAX_RERUNS = 2
 
 # `make test` runs two pytest workers (pytest-xdist, --dist loadgroup). Every test that runs
 # processes on the 1 kHz schedule (the `realtime` marker, and the files below) is in one group, run one after another in one worker: two realtime runs at once on two
@@ -85,7 +88,7 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "realtime: real processes on a 1 kHz schedule; run once more "
+    config.addinivalue_line("markers", "realtime: real processes on a 1 kHz schedule; run again "
                                        "after a failure that overlapped a host stall")
     config.addinivalue_line("markers", "off_schedule: no process on the 1 kHz schedule (lockstep, in-process) in "
                                        "a file of realtime tests: not in the realtime group of make test")
@@ -94,16 +97,15 @@ def pytest_configure(config):
     import sys
     import tempfile
     from rtexo.stall_log import ENV
-    if hasattr(config, "workerinput"):        # an xdist worker: the session's log, set by its controller
-        stalls._session["stall_log"] = os.environ.get(ENV)
-        return
-    fd, path = tempfile.mkstemp(prefix="rtexo-stalls-", suffix=".txt")
-    os.close(fd)
-    stalls._witness["path"] = path
     fd, log = tempfile.mkstemp(prefix="rtexo-process-stalls-", suffix=".txt")
     os.close(fd)
     stalls._session["stall_log"] = log
     os.environ[ENV] = log                     # every process the tests start records its stalls
+    if hasattr(config, "workerinput"):        # an xdist worker: its own log (only its tests' processes)
+        return
+    fd, path = tempfile.mkstemp(prefix="rtexo-stalls-", suffix=".txt")
+    os.close(fd)
+    stalls._witness["path"] = path
     stalls._witness["proc"] = subprocess.Popen(
         [sys.executable, str(Path(__file__).with_name("stall_witness.py")), path],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -111,6 +113,7 @@ def pytest_configure(config):
 
 def pytest_unconfigure(config):
     if hasattr(config, "workerinput"):
+        Path(stalls._session["stall_log"]).unlink(missing_ok=True)
         return
     proc = stalls._witness.get("proc")
     if proc is not None and proc.poll() is None:
@@ -131,16 +134,21 @@ def pytest_runtest_protocol(item, nextitem):
     stalls.reset()
     t0 = time.monotonic()
     reports = runtestprotocol(item, nextitem=nextitem, log=False)
-    failed = any(r.failed for r in reports if r.when == "call")
-    stall = stalls.longest(t0, time.monotonic()) if failed else 0.0
-    if failed and stall > stalls.STALL_MS:
-        rerun = f"{item.nodeid}: failed while its processes recorded a stall of {stall:.0f} ms, run once more"
-        item._initrequest()                    # fresh fixtures for the second run
+    reruns = []
+    for attempt in range(1, MAX_RERUNS + 1):
+        failed = any(r.failed for r in reports if r.when == "call")
+        stall = stalls.longest(t0, time.monotonic()) if failed else 0.0
+        if not (failed and stall > stalls.STALL_MS):
+            break
+        reruns.append(f"{item.nodeid}: failed while its processes recorded a stall of {stall:.0f} ms, "
+                      f"run again ({attempt} of at most {MAX_RERUNS})")
+        item._initrequest()                    # fresh fixtures for the next run
         stalls.reset()
+        t0 = time.monotonic()
         reports = runtestprotocol(item, nextitem=nextitem, log=False)
-        for report in reports:
-            if report.when == "call":
-                report.user_properties.append(("host_stall_rerun", rerun))
+    for report in reports:
+        if report.when == "call":
+            report.user_properties.extend(("host_stall_rerun", line) for line in reruns)
     for report in reports:
         item.ihook.pytest_runtest_logreport(report=report)
     item.ihook.pytest_runtest_logfinish(nodeid=item.nodeid, location=item.location)
