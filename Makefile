@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/rehearse
 
-.PHONY: all setup rehearse simulate compare paper test test-slow schema bench bench-long clean help
+.PHONY: all setup rehearse simulate compare paper test test-parallel test-slow schema bench bench-long clean help
 
 all: rehearse
 
@@ -41,9 +41,14 @@ compare: setup
 paper: setup
 	$(BIN)/python -m rtexo.paper
 
-# two workers (pytest-xdist): the tests on the 1 kHz schedule one after another in one of them
-# (tests/conftest.py, group "realtime"), the in-process tests in the other
 test: setup
+	$(BIN)/python -m pytest -q
+
+# two workers (pytest-xdist): the tests on the 1 kHz schedule one after another in one of them
+# (tests/conftest.py, group "realtime"), the in-process tests in the other. About 5.5 minutes
+# instead of 8.5 here, but not yet the gate: in 2 of 4 fresh runs the second worker's load cost a
+# realtime rehearsal its fresh-feedback margin or a lockstep rehearsal's recorder a batch
+test-parallel: setup
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 test-slow: setup
