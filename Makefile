@@ -52,6 +52,7 @@ test-parallel: setup
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 test-slow: setup
+	$(BIN)/python -m pip install --quiet -e '.[cluster]'
 	$(BIN)/python -m pytest -q -m slow
 
 schema: setup
