@@ -63,19 +63,20 @@ def pc(cfg):
 # `realtime` (real processes on a 1 kHz schedule) whose call fails while its own processes
 # recorded a stall of more than stalls.STALL_MS (their loops' stall log, or what the test noted of
 # them: tests/stalls.py) is run again, with fresh fixtures, at most MAX_RERUNS times, each time on
-# such a proof; a failure with no stall of its own processes stands. Reruns and the witness's view of the host are reported
-# (a "host stalls" section in the summary).
+# such a proof; a failure with no stall of its own processes stands. Reruns and the witness's
+# view of the host are reported (a "host stalls" section in the summary).
 
 _RERUNS: list[str] = []
 # a stall proven in the test's own processes each time; the host has stalled the same 11 s case
 # twice in a row (~100 ms each, its controller's own record), so one rerun was not enough
 MAX_RERUNS = 2
 
-# `make test` runs two pytest workers (pytest-xdist, --dist loadgroup). Every test that runs
-# processes on the 1 kHz schedule (the `realtime` marker, and the files below) is in one group, run one after another in one worker: two realtime runs at once on two
-# cores would take each other's CPU. The other worker runs the in-process tests (simulate, math,
-# configs, lockstep), at normal priority, while the services' loops run SCHED_FIFO: for them it
-# is a CPU-bound neighbour, which they must ride anyway.
+# `make test-parallel` runs two pytest workers (pytest-xdist, --dist loadgroup). Every test that
+# runs processes on the 1 kHz schedule (the `realtime` marker, and the files below) is in one
+# group, run one after another in one worker: two realtime runs at once on two cores would take
+# each other's CPU. The other worker runs the in-process tests (simulate, math, configs,
+# lockstep) at normal priority while the services' loops run SCHED_FIFO: for them it is a
+# CPU-bound neighbour. (`make test`, the gate, runs everything in one process.)
 REALTIME_FILES = {"test_interop.py"}      # its drives are a sim-plant in realtime mode (a module fixture)
 
 
@@ -91,7 +92,7 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "realtime: real processes on a 1 kHz schedule; run again "
                                        "after a failure that overlapped a host stall")
     config.addinivalue_line("markers", "off_schedule: no process on the 1 kHz schedule (lockstep, in-process) in "
-                                       "a file of realtime tests: not in the realtime group of make test")
+                                       "a file of realtime tests: not in the realtime group of make test-parallel")
     import os
     import subprocess
     import sys
