@@ -134,34 +134,10 @@ def simulate_36s() -> dict:
 
 
 def exo4dof_cycle(cycles: int) -> dict:
-    """One controller cycle in-process (bench/run_all.py's compute, on config/exo4dof.yaml)."""
-    import gc
-    sys.path.insert(0, str(ROOT / "tests"))
-    from nodes import NodePair
-
-    from rtexo.config import load_config
-    pair = NodePair(load_config(ROOT / "config/exo4dof.yaml"))
-    ctrl, plant = pair.c, pair.p
-    times = np.zeros(cycles)
-    clock = time.perf_counter
-    gc.collect()
-    gc.freeze()
-    for k in range(cycles):
-        frames = []
-        for can_id, data in ctrl.sync(k):
-            frames += plant.on_frame(can_id, data)
-        plant.advance()
-        t0 = clock()
-        for can_id, data in frames:
-            ctrl.receive(can_id, data)
-        commands = ctrl.update(k)
-        times[k] = clock() - t0
-        for can_id, data in commands:
-            plant.on_frame(can_id, data)
-    gc.unfreeze()
-    t = times[300:] * 1e6                       # from RUNNING on
-    return {"p50_us": round(float(np.percentile(t, 50)), 2), "p99_us": round(float(np.percentile(t, 99)), 2),
-            "max_us": round(float(t.max()), 2), "cycles": len(t)}
+    """One controller cycle in-process (bench/run_all.py's compute, on config/exo4dof.yaml, from
+    RUNNING on)."""
+    from run_all import compute
+    return compute(cycles, config=ROOT / "config" / "exo4dof.yaml", skip=300)
 
 
 def main(argv=None) -> dict:

@@ -122,13 +122,16 @@ def realtime_run(seconds: float, config: str | None = None) -> dict:
             "period_us": loop.get("period_us")}
 
 
-def compute(cycles: int = 20000, sleep_s: float = 0.0) -> dict:
+def compute(cycles: int = 20000, sleep_s: float = 0.0, config: Path | None = None, skip: int = 100) -> dict:
     """One controller cycle in-process, the isolated figure: receive the plant's frames,
-    update(); no bus; ``sleep_s`` before each update (0: back to back). The live loop's own
-    figure is loop.compute_p99_us."""
+    update(); no bus; ``sleep_s`` before each update (0: back to back); of ``config`` (default
+    config/paper.yaml), the first ``skip`` cycles left out. The live loop's own figure is
+    loop.compute_p99_us."""
     sys.path.insert(0, str(ROOT / "tests"))
     from nodes import NodePair
-    pair = NodePair()
+
+    from rtexo.config import load_config
+    pair = NodePair(load_config(config) if config is not None else None)
     ctrl, plant = pair.c, pair.p
     times = np.zeros(cycles)
     clock = time.perf_counter
@@ -150,7 +153,7 @@ def compute(cycles: int = 20000, sleep_s: float = 0.0) -> dict:
         for cid, d in cmds:
             plant.on_frame(cid, d)
     gc.unfreeze()
-    t = times[100:] * 1e6
+    t = times[skip:] * 1e6
     return {"p50_us": pct(t, 50), "p99_us": pct(t, 99), "max_us": round(float(t.max()), 2), "cycles": len(t)}
 
 

@@ -5,8 +5,6 @@ real zenoh sessions on tcp/127.0.0.1."""
 from __future__ import annotations
 
 import json
-import random
-import socket
 import struct
 import time
 
@@ -18,9 +16,10 @@ from rtexo.recording import read_run
 from rtexo.telemetry import (KIND_STATE, KIND_TRUTH, NAMED, NAMES_EVERY, VERSION, BatchPublisher, ControllerTelemetry,
                              StreamDecoder, decode_batch, encode_batch, keys, open_session)
 from rtexo_tools.recorder import Recorder, RotatingRecording
+from test_telemetry_tools import free_port
 
 # conftest: run once more after a failure during a host stall; the publishers are in-process
-# (no loop on the 1 kHz schedule): off the realtime group of make test
+# (no loop on the 1 kHz schedule): off the realtime group of make test-parallel
 pytestmark = [pytest.mark.realtime, pytest.mark.off_schedule]
 
 ROBOT = "exo4dof"
@@ -33,17 +32,6 @@ def sample(names, k: int) -> tuple:
     """Every field says which cycle it is: t = k dt, k, field j = (j+1) k / 1000."""
     ints = fields.int_fields(names)
     return tuple(k * DT if n == "t" else float(k) if n in ints else k * 1e-3 * (j + 1) for j, n in enumerate(names))
-
-
-def free_port() -> int:
-    while True:
-        port = 20000 + random.randrange(20000)
-        with socket.socket() as probe:
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        return port
 
 
 # ----------------------------------------------------------------------------------------------
