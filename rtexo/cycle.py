@@ -65,6 +65,11 @@ class Cycle:
         self.gap = 1
         self.frames_in = self.frames_unknown = 0
         self.stale_inputs = 0
+        # RUNNING cycles without fresh feedback whose missing answer came after the collect
+        # window closed, before the next SYNC (late: the answer latency, the host); the rest of
+        # stale_inputs were lost, or came later still
+        self.stale_late = 0
+        self._stale_k: int | None = None
         self._chain_k: int | None = None     # the last cycle the controller ran in (impedance filter)
         self._sample = None
         self._tau_e_held = self._zero
@@ -100,7 +105,7 @@ class Cycle:
         devs = self.devices
         return {"frames_in": self.frames_in, "frames_bad": sum(d.frames_bad for d in devs),
                 "frames_unknown": self.frames_unknown, "frames_late": sum(d.frames_late for d in devs),
-                "stale_cycles": self.stale_inputs, "emcy": sum(d.emcy_count for d in devs),
+                "stale_cycles": self.stale_inputs, "stale_late_cycles": self.stale_late, "emcy": sum(d.emcy_count for d in devs),
                 "final_state": self.state.name, "fault": self.supervisor.fault_reason,
                 "run_k0": self.supervisor.run_k0}
 
@@ -121,6 +126,11 @@ class Cycle:
     def sync(self, k: int) -> list[tuple[int, bytes]]:
         """SYNC(k), with TIME before it when due: the frames that open cycle k; frames received
         from now on belong to it."""
+        if self._stale_k is not None:
+            # the previous stale cycle: its answers came after it closed (late) or never (lost)
+            if any(d.late_k == self._stale_k for d in self.devices):
+                self.stale_late += 1
+            self._stale_k = None
         for d in self.devices:
             d.expect(k)
         self.supervisor.k = k             # a fault raised by a frame of cycle k is an event of k
@@ -164,6 +174,7 @@ class Cycle:
         sup = self.supervisor
         if stale and sup.state >= RUNNING:
             self.stale_inputs += 1
+            self._stale_k = k
         sup.update(k, gap)
         tau_e = self._estimate(k, amp)
         state = sup.state                  # a bad channel faults here when configured so: act on it now

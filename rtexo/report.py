@@ -559,6 +559,7 @@ def _loop_markdown(loop: dict) -> list[str]:
                       ("overruns_after_cycle", "of which the loop was still busy after its commands"),
                       ("skipped", "skipped cycles"),
                       ("late_500us", "wake-ups later than 500 us"), ("stale_cycles", "cycles with stale feedback"),
+                      ("stale_late_cycles", "of which the answer came after the collect window"),
                       ("frames_in", "frames in"), ("frames_bad", "malformed frames dropped"),
                       ("frames_unknown", "frames with unknown ids"),
                       ("frames_late", "frames answering an earlier SYNC"), ("send_errors", "send errors"),

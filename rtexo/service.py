@@ -97,7 +97,7 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
             transport.close()
             raise TelemetryUnavailable(f"zenoh session could not open ({exc}); use --zenoh-listen "
                                        "tcp/127.0.0.1:PORT for another port, or --no-telemetry") from None
-        tele = ControllerTelemetry(session, cfg.robot.name, fields=cycle.state_fields)
+        tele = ControllerTelemetry(session, cfg.robot.name, fields=cycle.state_fields, lossless=mode == "lockstep")
         if wait_subscriber_s > 0:
             # a rehearsal starts its recorder first; wait for it so the first cycle is recorded too
             until = time.monotonic() + wait_subscriber_s
@@ -209,7 +209,7 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
     summary.update({"mode": mode, "controller": controller, "final_state": counters["final_state"],
                     "fault": counters["fault"], "frames_in": counters["frames_in"], "frames_bad": counters["frames_bad"],
                     "frames_unknown": counters["frames_unknown"], "frames_late": counters["frames_late"],
-                    "stale_inputs": counters["stale_cycles"],
+                    "stale_inputs": counters["stale_cycles"], "stale_late_cycles": counters["stale_late_cycles"],
                     "send_errors": transport.send_errors, "realtime": loop.rt, "run_k0": counters["run_k0"],
                     "epoch_ns": loop.epoch_ns, "record": record,
                     "publish": tele.put_stats() if tele else None,

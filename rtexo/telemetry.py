@@ -13,8 +13,11 @@ names, so a subscriber that joins late learns them within NAMES_EVERY batches (0
 in band on the same key: in order with the samples, and through any access control that lets
 the samples through. The batches between are as compact as the paper's fixed-width ones were
 (12 bytes of header and the doubles); StreamDecoder applies the names to them. Sequence numbers
-count samples, so a recorder counts what it lost from the gaps. Publishing uses congestion
-control DROP, never BLOCK: the loop never waits on a slow or frozen subscriber.
+count samples, so a recorder counts what it lost from the gaps. On the 1 kHz schedule publishing
+uses congestion control DROP, never BLOCK: the loop never waits on a slow or frozen subscriber. A
+lockstep run has no deadline, so its batches use BLOCK (``lossless``): its recording is complete
+however busy the host is (under load zenoh drops a DROP put that waits for its queue more than
+about a millisecond, and one lost batch would break the bit-identity of lockstep and simulate).
 """
 from __future__ import annotations
 
@@ -243,16 +246,19 @@ class StreamDecoder:
 class BatchPublisher:
     """Collects samples of ``fields`` (default: the paper's fields of ``kind``) and puts them in
     batches of ``batch``; the first batch and every ``names_every``-th carry the field names.
-    Every put is timed (the loop statistics show what publishing costs). Never blocks: DROP
-    congestion control."""
+    Every put is timed (the loop statistics show what publishing costs). Never blocks (DROP
+    congestion control) unless ``lossless`` (BLOCK: for runs without a deadline, lockstep)."""
 
-    def __init__(self, session, key: str, kind: int, batch: int = 10, fields=None, names_every: int = NAMES_EVERY):
+    def __init__(self, session, key: str, kind: int, batch: int = 10, fields=None, names_every: int = NAMES_EVERY,
+                 lossless: bool = False):
         import zenoh
         self.fields = tuple(fields) if fields is not None else DEFAULT_FIELDS[kind]
         self._names = names_block(self.fields)
         if names_every < 1:
             raise ValueError(f"names_every {names_every}: expected at least 1")
-        self.pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
+        self.lossless = lossless
+        congestion = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+        self.pub = session.declare_publisher(key, congestion_control=congestion,
                                              encoding=zenoh.Encoding.APPLICATION_OCTET_STREAM)
         self.kind, self.batch, self.names_every = kind, batch, names_every
         self._rec = struct.Struct("<%dd" % len(self.fields))
@@ -301,13 +307,14 @@ class BatchPublisher:
 
 class ControllerTelemetry:
     """The controller's side: state batches of ``fields`` (the cycle's state_fields; default the
-    paper's), 1 Hz timing, events, and the e-stop subscriber."""
+    paper's), 1 Hz timing, events, and the e-stop subscriber. ``lossless``: the state batches
+    use BLOCK congestion control (lockstep: no deadline to keep)."""
 
-    def __init__(self, session, robot: str, batch: int = 10, fields=None):
+    def __init__(self, session, robot: str, batch: int = 10, fields=None, lossless: bool = False):
         import zenoh
         self.session = session
         self.keys = keys(robot)
-        self.state = BatchPublisher(session, self.keys["state"], KIND_STATE, batch, fields=fields)
+        self.state = BatchPublisher(session, self.keys["state"], KIND_STATE, batch, fields=fields, lossless=lossless)
         self._timing = session.declare_publisher(self.keys["timing"], congestion_control=zenoh.CongestionControl.DROP)
         self._event = session.declare_publisher(self.keys["event"], congestion_control=zenoh.CongestionControl.DROP)
         self.estop_at: float | None = None       # monotonic time the loop took the first e-stop

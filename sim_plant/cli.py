@@ -205,7 +205,7 @@ def cmd_run(args) -> int:
             raise ValueError(f"zenoh session could not open ({exc}); use --zenoh-listen tcp/127.0.0.1:PORT "
                              "or --no-telemetry") from None
         publisher = BatchPublisher(session, keys(cfg.robot.name)["truth"], KIND_TRUTH,
-                                   fields=truth_fields(cfg.n_joints))
+                                   fields=truth_fields(cfg.n_joints), lossless=args.mode == "lockstep")
     sinks = [f for f in (writer.add if writer else None, publisher.add if publisher else None) if f]
     if len(sinks) == 2:
         def sink(truth):

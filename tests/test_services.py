@@ -143,12 +143,23 @@ def _realtime_problems(out: Path) -> list[str]:
     r = read_run(out / "run.mcap")
     running = r.column("state") == int(State.RUNNING)
     stale = int((r.column("stale")[running] != 0).sum())
-    # a stale cycle is a frame lost or late: 0.5 % of them on a quiet host, plus every cycle the
-    # run's own stalls can explain (the plant late, the controller back from a skip)
+    if stale != loop["stale_inputs"]:
+        problems.append(f"the recording has {stale} stale RUNNING cycles, the controller counted {loop['stale_inputs']}")
+    # a stale cycle's answer came late (after the collect window: the controller counted those,
+    # stale_late_cycles, the run's own answer latency) or was lost. Lost: 0.5 % of the cycles,
+    # plus every cycle the run's own stalls can explain (the plant late past the next SYNC, the
+    # controller back from a skip)
+    late = loop["stale_late_cycles"]
+    lost = stale - late
     allowed = int(0.005 * running.sum()) + _plant_stall_cycles(out) + skipped
-    if stale > allowed:
-        problems.append(f"{stale} RUNNING cycles without fresh feedback, expected at most {allowed} "
-                        f"(0.5 % of {int(running.sum())} + the plant's stalls + {skipped} skipped)")
+    if lost > allowed:
+        problems.append(f"{lost} RUNNING cycles lost their feedback ({stale} stale, {late} of them answered late), "
+                        f"expected at most {allowed} (0.5 % of {int(running.sum())} + the plant's stalls + "
+                        f"{skipped} skipped)")
+    # late answers are a timing figure (make bench); the sanity line: fresh feedback in 95 % of cycles
+    if late > 0.05 * running.sum():
+        problems.append(f"{late} of {int(running.sum())} RUNNING cycles answered after the collect window, "
+                        f"expected at most 5 %")
     T = cfg.torque_limits
     for i in (1, 2):
         u = float(np.abs(r.column(f"u{i}")).max())

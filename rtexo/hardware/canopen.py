@@ -128,6 +128,7 @@ class CanopenInterface:
         self.last_fresh: int | None = None
         self.fresh = False
         self.frames_bad = self.frames_late = self.emcy_count = 0
+        self.late_k: int | None = None      # the last cycle whose due TPDO came after it closed
         self._k = 0                         # the cycle frames belong to (the last SYNC sent)
         self._open = False                  # between SYNC(k) and the end of cycle k
         self.booted = False                 # the master configured and started it
@@ -197,6 +198,8 @@ class CanopenInterface:
                 return
             if not self._open:
                 self.frames_late += 1       # after its cycle closed: never replaces fresh data
+                if t.rx_k != self._k and t.due(self._k):
+                    self.late_k = self._k   # the answer the cycle missed came, late
                 return
             if t.rx_k == self._k:
                 return                      # a duplicate within the cycle: the first one stands
