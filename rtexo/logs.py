@@ -136,15 +136,29 @@ def _nulled(document: dict) -> dict:
             for k, v in document.items()}
 
 
+class BackgroundStreamHandler(logging.StreamHandler):
+    """A StreamHandler whose lines are formatted in the caller's thread and written by the
+    process's writer thread (rtexo.background): a loop that logs never waits on a slow stderr
+    (a file on a busy disk, a full pipe). Queued lines are written at exit."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            from rtexo import background
+            background.shared().write(self.stream, self.format(record) + self.terminator, flush=True)
+        except Exception:
+            self.handleError(record)
+
+
 def setup_logging(fmt: str = "text", level: int | str = logging.INFO, stream: IO | None = None, *,
-                  program: str = "rtexo", logger: str = "rtexo") -> logging.Handler:
+                  program: str = "rtexo", logger: str = "rtexo", background: bool = False) -> logging.Handler:
     """Send the ``logger`` hierarchy's records at ``level`` and above to ``stream`` (default
     stderr) as ``fmt`` ("text" or "json") lines; -> the handler. Calling it again replaces the
-    handler it installed before. The records do not also go to the root logger."""
+    handler it installed before. The records do not also go to the root logger. ``background``:
+    the lines are written by the writer thread (the services' 1 kHz loops)."""
     if fmt not in FORMATS:
         raise ValueError(f"log format {fmt!r}: expected text or json")
     stream = sys.stderr if stream is None else stream
-    handler = logging.StreamHandler(stream)
+    handler = BackgroundStreamHandler(stream) if background else logging.StreamHandler(stream)
     journal = journal_stream(stream)
     handler.setFormatter(JsonFormatter(journal) if fmt == "json" else TextFormatter(program, journal=journal))
     handler._rtexo = True                                  # type: ignore[attr-defined]

@@ -878,30 +878,44 @@ def count_sequence_gaps(path: str | os.PathLike, robot: str | None = None, *,
 
 class SampleLog:
     """Fixed-size binary records (little-endian doubles, one per field) appended in the loop at
-    about a microsecond a sample, through a 64 KiB buffer; events go to a JSON-lines side file,
-    flushed at once. ``to_mcap`` turns both into a recording after the loop. A killed process
-    leaves both files readable up to the last whole record (read_sample_log)."""
+    about a microsecond a sample into a 64 KiB buffer, which goes to the file whole through the
+    process's writer thread (rtexo.background: a slow disk never stalls the loop); events go to a
+    JSON-lines side file, queued at once. ``close()`` writes what is left and waits for it.
+    ``to_mcap`` turns both into a recording after the loop. A killed process leaves both files
+    readable up to the last whole record (read_sample_log)."""
 
     MAGIC = b"RTEXO-SAMPLES-1\n"
+    CHUNK = 1 << 16
 
     def __init__(self, path: str | os.PathLike, fields: Sequence[str]):
+        from rtexo import background
         self.path = Path(path)
         self.fields = tuple(fields)
         self._pack = struct.Struct("<%dd" % len(self.fields)).pack
-        self._f = open(self.path, "wb", buffering=1 << 16)
+        self._writer = background.shared()
+        self._f = open(self.path, "wb")       # a chunk is larger than its buffer: written through
         self._f.write(self.MAGIC + json.dumps({"fields": self.fields}).encode() + b"\n")
         self._events = open(str(self.path) + ".events", "w", encoding="utf-8")
+        self._buf = bytearray()
         self.count = 0
 
     def add(self, sample: Sequence) -> None:
-        self._f.write(self._pack(*sample))
+        buf = self._buf
+        buf += self._pack(*sample)
         self.count += 1
+        if len(buf) >= self.CHUNK:
+            self._writer.write(self._f, bytes(buf))
+            buf.clear()
 
     def add_event(self, event: tuple[int, str, str]) -> None:
-        self._events.write(json.dumps(list(event)) + "\n")
-        self._events.flush()
+        self._writer.write(self._events, json.dumps(list(event)) + "\n", flush=True)
 
     def close(self) -> None:
+        from rtexo import background
+        if self._buf:
+            self._writer.write(self._f, bytes(self._buf))
+            self._buf.clear()
+        background.drain()
         for f in (self._f, self._events):
             try:
                 f.close()

@@ -75,7 +75,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
     from rtexo.supervisor import State
     from rtexo.transport import Transport
     interface, channel = parse_bus(bus) if bus else (cfg.bus.interface, cfg.bus.channel)
-    setup_logging(log_format, logging.ERROR if quiet else logging.INFO, program="rtexo")
+    # the log lines are written by the writer thread (rtexo.background): the loop never waits on stderr
+    setup_logging(log_format, logging.ERROR if quiet else logging.INFO, program="rtexo", background=True)
     logger = logging.getLogger("rtexo.controller")
 
     def log(msg: str) -> None:
@@ -239,6 +240,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
                 f"overruns {summary['overruns']}, skipped {summary['skipped']}, stale {summary['stale_cycles']}"
                 + (f"; fault: {counters['fault']}" if counters["fault"] else ""),
                 extra={"k": cycle.k, "state": cycle.state.name})
+    from rtexo import background
+    background.drain()                    # every queued line and record is out before the process goes on
     return 0 if cycle.state == State.STOPPED else 1
 
 

@@ -21,18 +21,28 @@ class StallLog:
         self.who = who
         self.path = os.environ.get(ENV) or None
         self.pending: list[tuple[float, float]] = []
+        if self.path is not None:
+            from rtexo import background
+            background.shared()                    # its thread starts now, before the loop
 
     def note(self, woke: float, seconds: float) -> None:
         if self.path is not None and len(self.pending) < 10_000:
             self.pending.append((woke, seconds))
 
     def flush(self) -> None:
-        if not self.pending:
+        """Queue the noted stalls for the process's writer thread (rtexo.background): the loop
+        never waits on the file."""
+        if not self.pending or self.path is None:
             return
+        from rtexo import background
         lines = "".join(f"{t:.6f} {s * 1e3:.3f} {os.getpid()} {self.who}\n" for t, s in self.pending)
         self.pending.clear()
-        try:
-            with open(self.path, "a") as fh:       # one write of whole lines: appends do not interleave
-                fh.write(lines)
-        except OSError:
-            self.path = None                       # diagnostics only: never a reason to fail
+        background.shared().call(lambda: _append(self.path, lines))
+
+
+def _append(path: str, lines: str) -> None:
+    try:
+        with open(path, "a") as fh:                # one write of whole lines: appends do not interleave
+            fh.write(lines)
+    except OSError:
+        pass                                       # diagnostics only: never a reason to fail

@@ -171,7 +171,7 @@ def cmd_run(args) -> int:
         bus = open_configured(cfg, args.bus)
     # quiet: the plant logs nothing at err (its drives' faults are the simulation's, warnings)
     setup_logging(args.log_format, logging.ERROR if args.quiet else logging.INFO, program="sim-plant",
-                  logger="sim_plant")
+                  logger="sim_plant", background=True)       # written by the writer thread (rtexo.background)
     logger = logging.getLogger("sim_plant.service")
 
     def log(msg: str) -> None:
@@ -261,6 +261,8 @@ def cmd_run(args) -> int:
     notifier.close()
     logger.info(f"stopped after {service.syncs} SYNCs, {service.frames_in} frames in, {transport.frames_out} out; "
                 f"longest stall {1000 * service.longest_stall_s:.1f} ms ({service.stalls_10ms} over 10 ms)")
+    from rtexo import background
+    background.drain()
     return 0
 
 

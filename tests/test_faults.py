@@ -247,6 +247,7 @@ def _scenario_once(tmp_path: Path, *, stall_expected: bool = False, duration: fl
             ctrl_exit = ctrl.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             ctrl_exit = _stop(ctrl, signal.SIGKILL)
+        marks["ctrl_exited"] = time.monotonic()
         if plant.poll() is None:
             time.sleep(settle)           # the drives finish their reaction to the controller's last frames
         plant_exit = plant.returncode if plant.poll() is not None else _stop(plant)
@@ -560,8 +561,12 @@ def test_killed_plant_faults_the_controller_on_stale_feedback(tmp_path):
     def kill_plant(marks, ctrl, plant, zenoh):
         time.sleep(1.0)
         plant.kill()
+        marks["killed"] = time.monotonic()
     run = scenario(tmp_path, action=kill_plant, stall_expected=True)
     assert run.ctrl_exit == 1 and "feedback stale for" in run.fault_text(), run.fault_text()
+    # it exits soon after: the stale limit, the fault linger and the recording's conversion to MCAP
+    took = run.marks["ctrl_exited"] - run.marks["killed"]
+    assert took < 2.5, f"expected the controller to exit within 2.5 s of the plant's death, it took {took:.2f} s"
     counted = int(run.fault_text().split("stale for ")[1].split()[0])
     fk = run.fault_k()
     fresh = run.k[(run.col("stale").astype(int) & 3) == 0]

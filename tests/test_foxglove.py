@@ -106,7 +106,7 @@ def test_layout_is_a_foxglove_layout_with_the_papers_figures(layout):
     panels = layout["configById"]
     leaves = layout_leaves(layout["layout"])
     assert sorted(leaves) == sorted(panels) and len(set(leaves)) == len(leaves)
-    assert {p.split("!")[0] for p in panels} == {"Plot", "RosOut", "RawMessages"}
+    assert {p.split("!")[0] for p in panels} == {"3D", "Plot", "RosOut", "RawMessages"}
     titles = " | ".join(p.get("foxglovePanelTitle", "") for p in panels.values())
     for figure in ("Fig. 1", "Fig. 2", "Fig. 3", "Fig. 4"):
         assert figure in titles
@@ -116,6 +116,39 @@ def test_layout_is_a_foxglove_layout_with_the_papers_figures(layout):
         if pid.startswith("Plot!"):
             assert config["xAxisVal"] == "timestamp"
             assert all(p["timestampMethod"] == "receiveTime" and p["enabled"] for p in config["paths"])
+
+
+@pytest.mark.parametrize("name, config", [("rtexo.json", "paper.yaml"), ("exo4dof.json", "exo4dof.yaml")])
+def test_the_shipped_layouts_are_the_generators_for_their_configs(name, config, tmp_path):
+    """config/foxglove/*.json are `rtexo-telemetry layout --config ...` of their configs, byte for byte."""
+    out = tmp_path / name
+    assert telemetry(["layout", "--config", str(ROOT / "config" / config), "--out", str(out)]) == 0
+    assert out.read_text(encoding="utf-8") == (ROOT / "config" / "foxglove" / name).read_text(encoding="utf-8"), \
+        f"config/foxglove/{name} differs from the generated layout: regenerate it with " \
+        f"rtexo-telemetry layout --config config/{config} --out config/foxglove/{name}"
+
+
+def test_layout_of_the_exoskeleton_has_every_joint_and_the_arm_in_3d():
+    from rtexo.config import load_config
+    from rtexo.recording import description_topic, transforms_topic
+    from rtexo_tools.layout import layout as make_layout
+    cfg = load_config(ROOT / "config" / "exo4dof.yaml")
+    exo = make_layout(cfg)
+    panels, robot = exo["configById"], cfg.robot.name
+    assert sorted(layout_leaves(exo["layout"])) == sorted(panels)
+    S, T = state_topic(robot), truth_topic(robot)
+    for i, limit in enumerate(cfg.torque_limits, start=1):
+        assert plotted(panels[f"Plot!fig3joint{i}"]) == ({f"{S}.tau{i}"}, {limit, -limit})
+    assert plotted(panels["Plot!fig2"]) == ({f"{S}.xi{i}" for i in range(1, 5)}, set())
+    # Fig. 1: tau_e of the joints with muscles (M_e > 0: shoulder flexion and the elbow), with M_e
+    assert plotted(panels["Plot!fig1"]) == ({f"{S}.tau_e1", f"{T}.tau_e1", f"{S}.tau_e4", f"{T}.tau_e4"},
+                                            {cfg.emg.M_e[0], cfg.emg.M_e[3]})
+    assert plotted(panels["Plot!fig4"]) == ({f"{S}.qe4", f"{S}.dqe4", f"{S}.ddqe4"}, set())
+    arm = panels["3D!arm"]
+    urdf = next(layer for layer in arm["layers"].values() if layer["layerId"] == "foxglove.Urdf")
+    assert urdf["sourceType"] == "topic" and urdf["topic"] == description_topic(robot) and urdf["visible"]
+    assert arm["topics"] == {transforms_topic(robot): {"visible": True}}
+    assert arm["followTf"] == "base_link"
 
 
 def plotted(panel: dict) -> tuple[set[str], set[float]]:

@@ -426,6 +426,43 @@ def test_the_urdf_and_the_frames_are_in_the_recording(exo_run, exo_recording):
         assert np.abs(hand - model.forward_kinematics(q)).max() < 1e-5      # the transforms' 1e-6 rounding
 
 
+def test_the_exoskeletons_layout_shows_what_its_recording_holds(exo_run, exo_recording):
+    """config/foxglove/exo4dof.json against a real 4-DOF recording, read with the mcap reader:
+    every plotted path is a number in the latest message of its topic, the URDF layer's topic
+    holds the URDF (std_msgs/String's shape), and the 3D panel follows a frame the transforms name."""
+    from pathlib import Path
+    cfg, _ = exo_run
+    exo = json.loads((Path(__file__).resolve().parents[1] / "config" / "foxglove" / "exo4dof.json").read_text())
+    with open(exo_recording, "rb") as f:
+        latest = {channel.topic: json.loads(message.data) for _, channel, message in make_reader(f).iter_messages()}
+        f.seek(0)
+        frames = set()
+        for _, _, m in make_reader(f).iter_messages(topics=[transforms_topic(EXO)]):
+            for t in json.loads(m.data)["transforms"]:
+                frames |= {t["parent_frame_id"], t["child_frame_id"]}
+    plotted = 0
+    for pid, panel in exo["configById"].items():
+        for series in panel.get("paths", ()):
+            try:
+                float(series["value"])                      # a bound: a horizontal line
+                continue
+            except ValueError:
+                pass
+            topic, path = series["value"].split(".", 1)
+            if topic.endswith("/timing"):
+                continue                                   # the live view's and rtexo-telemetry record's
+            node = latest[topic]
+            for part in path.split("."):
+                node = node[part]                          # a KeyError names a path the data lacks
+            assert isinstance(node, (int, float)), (pid, series["value"])
+            plotted += 1
+    assert plotted >= 4 + 4 + 4 + 3                        # tau_e with truth, xi, tau and Fig. 4, at least
+    arm = exo["configById"]["3D!arm"]
+    (layer,) = [layer for layer in arm["layers"].values() if layer["layerId"] == "foxglove.Urdf"]
+    assert latest[layer["topic"]]["data"] == open(cfg.robot.model.urdf_path(), encoding="utf-8").read()
+    assert arm["followTf"] in frames and set(arm["topics"]) == {transforms_topic(EXO)}
+
+
 def test_the_paper_recording_grows_little_with_its_arm(run, tmp_path):
     plain, drawn = tmp_path / "plain.mcap", tmp_path / "drawn.mcap"
     write_run(plain, run, {"controller": "jsic"}, robot=ROBOT)          # no config named: no description

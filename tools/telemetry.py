@@ -144,6 +144,21 @@ def cmd_export(args) -> int:
     return EXIT_OK
 
 
+def cmd_layout(args) -> int:
+    from rtexo_tools.layout import dumps
+    cfg = load_config(args.config) if args.config else load_config()
+    text = dumps(cfg)
+    if args.out in (None, "-"):
+        sys.stdout.write(text)
+        return EXIT_OK
+    try:
+        Path(args.out).write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"--out {args.out}: cannot write ({exc.strerror})") from None
+    _note(f"wrote {args.out}: import it in Foxglove (layout menu, Import from file...)")
+    return EXIT_OK
+
+
 def cmd_report(args) -> int:
     results = [_read(run, args.allow_truncated) for run in args.runs]
     cfg = _config_for(args, results)
@@ -397,6 +412,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how long to wait for the controller (default 5)")
     _live_options(p)
     p.set_defaults(func=cmd_estop)
+
+    p = sub.add_parser("layout", help="a Foxglove layout for a config: the arm in 3D and the paper's figures per joint",
+                       description="Write the Foxglove layout of a config: a 3D panel with the arm (its URDF from "
+                                   "the recording's robot_description topic, posed by its transforms), Plot panels of "
+                                   "the paper's Figs. 1-4 for every joint with the config's bounds (M_e, +-T_i), the "
+                                   "loop timing, the events and the latest sample. It serves a recording and the "
+                                   "live view alike. config/foxglove/rtexo.json is the paper's, "
+                                   "config/foxglove/exo4dof.json the 4-DOF exoskeleton's.")
+    p.add_argument("--config", metavar="CONFIG.yaml", help="the config (default: the paper's, config/paper.yaml)")
+    p.add_argument("--out", metavar="LAYOUT.json", help="output file (default: standard output)")
+    p.set_defaults(func=cmd_layout)
 
     p = sub.add_parser("foxglove", help="serve the live telemetry to Foxglove (WebSocket, until Ctrl-C)",
                        description="Subscribe to rtexo/<robot>/** and serve it with the Foxglove SDK's WebSocket "

@@ -1,0 +1,119 @@
+"""File writes off the 1 kHz loop: a writer thread that takes whole byte chunks from a queue.
+
+A write(2) to a file on a disk file system may block (ext4 journal commits, dirty-page
+throttling while other processes write), and the loops' recordings (rtexo.recording.SampleLog),
+their stall logs and the services' log lines were written from the loop's own thread, so a
+slow disk would have stalled the cycle. The loop now only appends to an in-memory queue (a
+C-implemented SimpleQueue: no lock held across a write); this thread does the system calls,
+during which it does not hold the GIL, so a slow disk delays the file, never the cycle. (On
+this VM's disk an A/B of 6 realtime rehearsals each way showed no difference in the loop's
+figures: the host's own stalls dominate; the hazard is the one every RT loop avoids.) The
+thread is started before the loop (before mlockall, with a small stack) and woken a few times
+a second (64 KiB chunks, the per-second log lines), so it rarely holds the GIL when the loop
+wakes.
+"""
+from __future__ import annotations
+
+import atexit
+import queue
+import threading
+
+_STOP = object()
+
+
+class BackgroundWriter:
+    """Appends chunks to files in a daemon thread, in the order they were queued.
+    ``write(fd, data, flush)``: ``fd`` an open file object (binary or text, as its data);
+    ``close()`` drains the queue, then returns (every queued chunk is in its file)."""
+
+    def __init__(self, name: str = "rtexo-writer"):
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self.errors = 0
+        old = threading.stack_size()
+        try:
+            threading.stack_size(256 * 1024)      # under mlockall every page of a stack is locked
+        except (ValueError, RuntimeError):
+            pass
+        try:
+            self._thread = threading.Thread(target=self._drain, name=name, daemon=True)
+            self._thread.start()
+        finally:
+            try:
+                threading.stack_size(old)
+            except (ValueError, RuntimeError):
+                pass
+
+    def write(self, f, data, flush: bool = False) -> None:
+        self._q.put((f, data, flush))
+
+    def call(self, fn) -> None:
+        """Run ``fn()`` in the writer thread, after what was queued before it."""
+        self._q.put((None, fn, False))
+
+    def _drain(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is _STOP:
+                return
+            f, data, flush = item
+            try:
+                if f is None:
+                    data()
+                    continue
+                f.write(data)
+                if flush:
+                    f.flush()
+            except (OSError, ValueError):
+                self.errors += 1          # a full disk or a closed file: counted, never raised in the loop
+
+    def close(self, timeout: float | None = None) -> None:
+        if self._thread.is_alive():
+            self._q.put(_STOP)
+            self._thread.join(timeout)
+
+
+class AppendFile:
+    """A file appended to from the loop through a BackgroundWriter: ``append(text)`` queues a
+    whole chunk (opened once, in append mode, on first use in the writer thread)."""
+
+    def __init__(self, path: str, writer: BackgroundWriter):
+        self.path, self._writer = path, writer
+        self._f = None
+
+    def _write(self, text: str) -> None:
+        if self._f is None:
+            self._f = open(self.path, "a", encoding="utf-8")
+        self._f.write(text)                   # one write of whole lines: appends do not interleave
+        self._f.flush()
+
+    def append(self, text: str) -> None:
+        self._writer.call(lambda: self._write(text))
+
+    def close(self) -> None:
+        def shut():
+            if self._f is not None:
+                self._f.close()
+        self._writer.call(shut)
+
+
+def shared() -> BackgroundWriter:
+    """The process's writer thread (started on first use)."""
+    global _SHARED
+    if _SHARED is None or not _SHARED._thread.is_alive():
+        _SHARED = BackgroundWriter()
+        atexit.register(drain)                # what the loop queued is in its files when the process ends
+    return _SHARED
+
+
+_SHARED: BackgroundWriter | None = None
+
+
+def drain() -> None:
+    """Wait until everything queued so far is written (at the end of a run)."""
+    if _SHARED is not None and _SHARED._thread.is_alive():
+        done = threading.Event()
+        _SHARED.call(done.set)
+        done.wait(30.0)
+
+
+__all__ = ["BackgroundWriter", "AppendFile", "shared", "drain"]
