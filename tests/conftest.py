@@ -88,6 +88,24 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group("realtime"))
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    # make test-parallel: the realtime group is the long pole (its runs take wall-clock time; their
+    # processes' start-up, reading and writing need the CPU when they need it). The worker running
+    # an in-process test lowers its priority (nice 10, inherited by what the test starts); the one
+    # running a realtime test takes the normal priority back. Lowering it back needs CAP_SYS_NICE
+    # (root here and in CI); without it the worker stays where it is.
+    if not hasattr(item.config, "workerinput"):
+        return
+    import os
+    target = 0 if item.get_closest_marker("xdist_group") is not None else 10
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) != target:
+            os.setpriority(os.PRIO_PROCESS, 0, target)
+    except OSError:
+        pass
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "realtime: real processes on a 1 kHz schedule; run again "
                                        "after a failure that overlapped a host stall")
