@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/rehearse
 
-.PHONY: all setup rehearse simulate compare paper test test-parallel test-slow schema bench bench-long clean help
+.PHONY: all setup rehearse simulate compare paper test test-serial test-slow schema bench bench-long clean help
 
 all: rehearse
 
@@ -13,7 +13,7 @@ help:
 	@echo "make            set up .venv and rehearse the paper run over CAN into $(OUT)/"
 	@echo "make simulate   the same run in one process into out/paper/"
 	@echo "make compare    JS-IC, JS-TC and TS-IC side by side into out/compare/"
-	@echo "make test       the test suite (the slow studies: make test-slow)"
+	@echo "make test       the test suite on two workers, about 5 min (make test-serial: one process; the slow studies: make test-slow)"
 	@echo "make schema     regenerate config/rtexo.schema.json after changing the config structs"
 	@echo "make bench      benchmarks beside their anchors -> bench/results.json, bench/results.md"
 	@echo "make bench-long the same with 10-minute realtime runs"
@@ -41,15 +41,15 @@ compare: setup
 paper: setup
 	$(BIN)/python -m rtexo.paper
 
+# the gate (CI): two workers (pytest-xdist, --dist loadgroup). The tests on the 1 kHz schedule run
+# one after another in one worker (tests/conftest.py, group "realtime"), the in-process tests in
+# the other at nice 10, so the realtime group, the long pole, gets the CPU when it needs it.
 test: setup
-	$(BIN)/python -m pytest -q
-
-# two workers (pytest-xdist): the tests on the 1 kHz schedule one after another in one of them
-# (tests/conftest.py, group "realtime"), the in-process tests in the other. About 5.5 minutes
-# instead of 8.5 here, but not yet the gate: in 2 of 4 fresh runs the second worker's load cost a
-# realtime rehearsal its fresh-feedback margin or a lockstep rehearsal's recorder a batch
-test-parallel: setup
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
+
+# the same suite in one process (about 8 minutes here)
+test-serial: setup
+	$(BIN)/python -m pytest -q
 
 test-slow: setup
 	$(BIN)/python -m pip install --quiet -e '.[cluster]'

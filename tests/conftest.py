@@ -71,12 +71,13 @@ _RERUNS: list[str] = []
 # twice in a row (~100 ms each, its controller's own record), so one rerun was not enough
 MAX_RERUNS = 2
 
-# `make test-parallel` runs two pytest workers (pytest-xdist, --dist loadgroup). Every test that
+# `make test` (the gate) runs two pytest workers (pytest-xdist, --dist loadgroup). Every test that
 # runs processes on the 1 kHz schedule (the `realtime` marker, and the files below) is in one
 # group, run one after another in one worker: two realtime runs at once on two cores would take
 # each other's CPU. The other worker runs the in-process tests (simulate, math, configs,
 # lockstep) at normal priority while the services' loops run SCHED_FIFO: for them it is a
-# CPU-bound neighbour. (`make test`, the gate, runs everything in one process.)
+# CPU-bound neighbour, at nice 10 (pytest_runtest_setup below). (`make test-serial` runs
+# everything in one process.)
 REALTIME_FILES = {"test_interop.py"}      # its drives are a sim-plant in realtime mode (a module fixture)
 
 
@@ -90,7 +91,7 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
-    # make test-parallel: the realtime group is the long pole (its runs take wall-clock time; their
+    # make test (two workers): the realtime group is the long pole (its runs take wall-clock time; their
     # processes' start-up, reading and writing need the CPU when they need it). The worker running
     # an in-process test lowers its priority (nice 10, inherited by what the test starts); the one
     # running a realtime test takes the normal priority back. Lowering it back needs CAP_SYS_NICE
@@ -110,7 +111,7 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "realtime: real processes on a 1 kHz schedule; run again "
                                        "after a failure that overlapped a host stall")
     config.addinivalue_line("markers", "off_schedule: no process on the 1 kHz schedule (lockstep, in-process) in "
-                                       "a file of realtime tests: not in the realtime group of make test-parallel")
+                                       "a file of realtime tests: not in the realtime group of make test's two workers")
     import os
     import subprocess
     import sys

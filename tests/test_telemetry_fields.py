@@ -19,7 +19,7 @@ from rtexo_tools.recorder import Recorder, RotatingRecording
 from test_telemetry_tools import free_port
 
 # conftest: run once more after a failure during a host stall; the publishers are in-process
-# (no loop on the 1 kHz schedule): off the realtime group of make test-parallel
+# (no loop on the 1 kHz schedule): off the realtime group of make test (two workers)
 pytestmark = [pytest.mark.realtime, pytest.mark.off_schedule]
 
 ROBOT = "exo4dof"

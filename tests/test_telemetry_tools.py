@@ -27,7 +27,7 @@ from rtexo_tools.recorder import RotatingRecording, SequenceCount
 from rtexo_tools.telemetry import main as telemetry
 
 # conftest: run once more after a failure during a host stall; the publishers are in-process
-# (no loop on the 1 kHz schedule): off the realtime group of make test-parallel
+# (no loop on the 1 kHz schedule): off the realtime group of make test (two workers)
 pytestmark = [pytest.mark.realtime, pytest.mark.off_schedule]
 
 REPO = Path(__file__).resolve().parents[1]
