@@ -111,11 +111,15 @@ def test_state_is_published_every_cycle_and_estop_faults_within_5ms(tmp_path):
     assert code == 1
     stats = json.loads((tmp_path / "loop.json").read_text())
     assert "e-stop" in stats["fault"] and "test e-stop" in stats["fault"]
-    # FAULT within 5 ms of receipt: here measured from the put in this process, so it includes
-    # the zenoh hop; the loop polls the e-stop subscriber every cycle
+    # FAULT within 5 ms of receipt (SPEC), on the controller's own clock: the loop polls the
+    # e-stop subscriber every cycle. The hop from this process's put to the receipt is zenoh's
+    # and the host's (its threads run at normal priority on a busy 2-core host: 5 ms has been
+    # seen with no stall recorded): a lenient sanity bound here
     assert stats["estop_at"] is not None and stats["fault_at"] is not None
-    assert 0 <= stats["fault_at"] - stats["estop_at"] <= 0.005
-    assert stats["fault_at"] - put_at <= 0.005 + 0.002
+    receipt_to_fault = stats["fault_at"] - stats["estop_at"]
+    assert 0 <= receipt_to_fault <= 0.005, f"expected FAULT within 5 ms of the e-stop's receipt, got {1e3 * receipt_to_fault:.2f} ms"
+    hop = stats["estop_at"] - put_at
+    assert 0 <= hop <= 0.05, f"expected the e-stop delivered within 50 ms of the put, got {1e3 * hop:.2f} ms"
     seqs = got["seqs"]
     assert len(seqs) > 2000 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))     # no gap
     assert got["truth"] > 2000 and got["timing"] >= 2
