@@ -78,6 +78,7 @@ MAX_RERUNS = 2
 # lockstep) at normal priority while the services' loops run SCHED_FIFO: for them it is a
 # CPU-bound neighbour, at nice 10 (pytest_runtest_setup below). (`make test-serial` runs
 # everything in one process.)
+NORMAL_PRIORITY_FILES = {"test_telemetry_tools.py"}   # in the other worker, at the normal priority
 REALTIME_FILES = {"test_interop.py"}      # its drives are a sim-plant in realtime mode (a module fixture)
 
 
@@ -99,7 +100,10 @@ def pytest_runtest_setup(item):
     if not hasattr(item.config, "workerinput"):
         return
     import os
-    target = 0 if item.get_closest_marker("xdist_group") is not None else 10
+    # test_telemetry_tools' robots publish at 1 kHz through DROP and the tests count every sample:
+    # their zenoh threads keep the normal priority too
+    normal = item.get_closest_marker("xdist_group") is not None or item.path.name in NORMAL_PRIORITY_FILES
+    target = 0 if normal else 10
     try:
         if os.getpriority(os.PRIO_PROCESS, 0) != target:
             os.setpriority(os.PRIO_PROCESS, 0, target)

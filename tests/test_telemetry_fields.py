@@ -129,7 +129,7 @@ def test_a_late_subscriber_learns_the_names_within_names_every_batches(sessions)
     controller, tools = sessions
     key = keys(ROBOT)["state"]
     subscriber = tools.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
-    publisher = BatchPublisher(controller, key, KIND_STATE, batch=10, fields=STATE4)
+    publisher = BatchPublisher(controller, key, KIND_STATE, batch=10, fields=STATE4, lossless=True)
     _wait_matching(publisher.pub)
     batches = 3 * NAMES_EVERY
     for k in range(10 * batches):
@@ -148,7 +148,7 @@ def test_a_late_subscriber_learns_the_names_within_names_every_batches(sessions)
             assert batch.fields == STATE4
             assert batch.samples == [sample(STATE4, k) for k in range(batch.seq0, batch.seq0 + 10)]
     # a publisher that starts again (its numbering goes back) is unnamed until its names come
-    again = BatchPublisher(controller, key, KIND_STATE, batch=10, fields=STATE4[:-1])
+    again = BatchPublisher(controller, key, KIND_STATE, batch=10, fields=STATE4[:-1], lossless=True)
     _wait_matching(again.pub)
     for k in range(20):
         again.add(sample(STATE4[:-1], k))
@@ -158,11 +158,13 @@ def test_a_late_subscriber_learns_the_names_within_names_every_batches(sessions)
 
 def _publish_arm(controller, tools, cycles: int) -> list:
     """A 4-joint controller (state, a timing message with its clock) and plant (truth), both
-    from cycle 0, as the recorder's subscriber receives them: the zenoh samples."""
+    from cycle 0, as the recorder's subscriber receives them: the zenoh samples. These tests
+    publish in bursts, not at 1 kHz, and test the names, not the loss: their publishers are
+    lossless (BLOCK; with DROP a busy host dropped 15 of 61 batches of a burst)."""
     import zenoh
     subscriber = tools.declare_subscriber(f"rtexo/{ROBOT}/**", zenoh.handlers.FifoChannel(4096))
-    tele = ControllerTelemetry(controller, ROBOT, fields=STATE4)
-    truth = BatchPublisher(controller, keys(ROBOT)["truth"], KIND_TRUTH, fields=TRUTH4)
+    tele = ControllerTelemetry(controller, ROBOT, fields=STATE4, lossless=True)
+    truth = BatchPublisher(controller, keys(ROBOT)["truth"], KIND_TRUTH, fields=TRUTH4, lossless=True)
     _wait_matching(tele.state.pub, truth.pub)
     tele.timing({"t": 0.0, "epoch_ns": 1_700_000_000 * 10**9, "run_k0": 0, "dt": DT})
     for k in range(cycles):
