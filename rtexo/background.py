@@ -9,12 +9,16 @@ during which it does not hold the GIL, so a slow disk delays the file, never the
 this VM's disk an A/B of 6 realtime rehearsals each way showed no difference in the loop's
 figures: the host's own stalls dominate; the hazard is the one every RT loop avoids.) The
 thread is started before the loop (before mlockall, with a small stack) and woken a few times
-a second (64 KiB chunks, the per-second log lines), so it rarely holds the GIL when the loop
-wakes.
+a second (64 KiB chunks, the per-second log lines). When the loop gets SCHED_FIFO, the thread
+gets SCHED_FIFO 1 (rtexo.runtime.configure_realtime): at SCHED_OTHER, a CPU-bound neighbour
+preempted it while it held the GIL and the loop waited (priority inversion). Beside
+`python3 -c 'while True: pass'`, 3 of 13 runs of test_logs' drive-fault case had the loop
+stall about 100 ms and the drive fault early at SCHED_OTHER; at SCHED_FIFO 1, 0 of 10.
 """
 from __future__ import annotations
 
 import atexit
+import os
 import queue
 import threading
 
@@ -102,10 +106,29 @@ def shared() -> BackgroundWriter:
     if _SHARED is None or not _SHARED._thread.is_alive():
         _SHARED = BackgroundWriter()
         atexit.register(drain)                # what the loop queued is in its files when the process ends
+        if _PRIORITY:
+            realtime(_PRIORITY)
     return _SHARED
 
 
 _SHARED: BackgroundWriter | None = None
+_PRIORITY = 0                                  # SCHED_FIFO priority for the writer thread (0: leave it)
+
+
+def realtime(priority: int) -> bool:
+    """Run the process's writer thread (if started) at SCHED_FIFO ``priority`` (below the
+    loop's): it then never holds the GIL while a CPU-bound neighbour runs in its place.
+    -> whether it was set (it needs the permission the loop's own SCHED_FIFO needed). A thread
+    started later is given the same priority."""
+    global _PRIORITY
+    _PRIORITY = priority
+    if _SHARED is None or not _SHARED._thread.is_alive() or _SHARED._thread.native_id is None:
+        return False
+    try:
+        os.sched_setscheduler(_SHARED._thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (PermissionError, OSError, AttributeError):
+        return False
 
 
 def drain() -> None:

@@ -118,6 +118,11 @@ def configure_realtime(cfg: Config, log) -> dict:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(t.sched_fifo_priority))
             got["sched_fifo"] = True
+            # the writer thread (rtexo.background) takes the GIL a few times a second: at
+            # SCHED_OTHER a CPU-bound neighbour could preempt it while it holds the GIL and keep
+            # the loop waiting (priority inversion); at SCHED_FIFO 1 it runs at once, below the loop
+            from rtexo import background
+            background.realtime(1)
         except (PermissionError, OSError, AttributeError) as exc:
             log(f"SCHED_FIFO {t.sched_fifo_priority} not permitted ({exc}); running SCHED_OTHER, "
                 "expect a worse tail (docs/timing.md)")
