@@ -22,13 +22,10 @@ import os
 import queue
 import threading
 
-_STOP = object()
-
-
 class BackgroundWriter:
     """Appends chunks to files in a daemon thread, in the order they were queued.
-    ``write(fd, data, flush)``: ``fd`` an open file object (binary or text, as its data);
-    ``close()`` drains the queue, then returns (every queued chunk is in its file)."""
+    ``write(f, data, flush)``: ``f`` an open file object (binary or text, as its data);
+    ``call(fn)`` runs fn there; ``drain()`` (module) waits until what was queued is written."""
 
     def __init__(self, name: str = "rtexo-writer"):
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -56,10 +53,7 @@ class BackgroundWriter:
 
     def _drain(self) -> None:
         while True:
-            item = self._q.get()
-            if item is _STOP:
-                return
-            f, data, flush = item
+            f, data, flush = self._q.get()
             try:
                 if f is None:
                     data()
@@ -69,36 +63,6 @@ class BackgroundWriter:
                     f.flush()
             except (OSError, ValueError):
                 self.errors += 1          # a full disk or a closed file: counted, never raised in the loop
-
-    def close(self, timeout: float | None = None) -> None:
-        if self._thread.is_alive():
-            self._q.put(_STOP)
-            self._thread.join(timeout)
-
-
-class AppendFile:
-    """A file appended to from the loop through a BackgroundWriter: ``append(text)`` queues a
-    whole chunk (opened once, in append mode, on first use in the writer thread)."""
-
-    def __init__(self, path: str, writer: BackgroundWriter):
-        self.path, self._writer = path, writer
-        self._f = None
-
-    def _write(self, text: str) -> None:
-        if self._f is None:
-            self._f = open(self.path, "a", encoding="utf-8")
-        self._f.write(text)                   # one write of whole lines: appends do not interleave
-        self._f.flush()
-
-    def append(self, text: str) -> None:
-        self._writer.call(lambda: self._write(text))
-
-    def close(self) -> None:
-        def shut():
-            if self._f is not None:
-                self._f.close()
-        self._writer.call(shut)
-
 
 def shared() -> BackgroundWriter:
     """The process's writer thread (started on first use)."""
@@ -139,4 +103,4 @@ def drain() -> None:
         done.wait(30.0)
 
 
-__all__ = ["BackgroundWriter", "AppendFile", "shared", "drain"]
+__all__ = ["BackgroundWriter", "shared", "realtime", "drain"]
