@@ -13,6 +13,7 @@ import numpy as np
 from scipy import signal
 
 from rtexo import muscles as muscle_models
+from rtexo import libm
 from rtexo.gsf import sigma_s, sigma_s_array
 
 
@@ -257,5 +258,5 @@ class EmgBlockPipeline:
             env, self.zi_lp[j] = signal.sosfilt(self.lp, np.abs(y), zi=self.zi_lp[j])
             e = np.clip(env * self.inv_mvc[j], 0.0, 1.0)
             for joint in model.moment_arms:
-                u[self.joint_names.index(joint)] += model.torque(e, joint, exp=np.exp)      # (4)-(11)
+                u[self.joint_names.index(joint)] += model.torque(e, joint, exp=libm.exp)      # (4)-(11)
         return [self.bound.bound_array(i, x) for i, x in enumerate(u)]                    # (12)

@@ -50,12 +50,14 @@ def sigma_s_prime(x: float, L: float, M: float) -> float:
 
 def sigma_s_array(x, L: float, M: float):
     """sigma_s of (43)-(44) on a numpy array, the same arithmetic as the scalar form (tests hold
-    them equal to the last bit where numpy's tanh agrees with math.tanh)."""
+    them equal to the last bit: math.tanh per element, rtexo/libm.py)."""
     import numpy as np
+
+    from rtexo import libm
     if M == L:
         return np.where(np.abs(x) <= L, x, np.sign(x) * L)
     s = np.sign(x)
-    tail = np.clip(s * L + (M - L) * np.tanh((x - s * L) / (M - L)), -M, M)
+    tail = np.clip(s * L + (M - L) * libm.tanh((x - s * L) / (M - L)), -M, M)
     return np.where(np.abs(x) <= L, x, tail)
 
 
@@ -63,9 +65,11 @@ def sigma_s_inverse(y, L: float, M: float):
     """The inverse of sigma_s on (-M, M), for numpy arrays (a value at or beyond +-M maps to the
     inverse of +-M (1 - 1e-9): a finite, very large argument)."""
     import numpy as np
+
+    from rtexo import libm
     y = np.asarray(y, dtype=float)
     if M == L:
         return y
     yc = np.clip(y, -M * (1 - 1e-9), M * (1 - 1e-9))
-    tail = np.sign(yc) * (L + (M - L) * np.arctanh(np.clip((np.abs(yc) - L) / (M - L), 0.0, 1.0 - 1e-16)))
+    tail = np.sign(yc) * (L + (M - L) * libm.arctanh(np.clip((np.abs(yc) - L) / (M - L), 0.0, 1.0 - 1e-16)))
     return np.where(np.abs(y) <= L, y, tail)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rtexo import cia402
+from rtexo import libm
 
 EMG_KINDS = {"leadoff": 0.0, "flat": 0.0, "clip": 1000.0, "offset": 1.0, "hum": 0.05}
 HUM_HZ = 50.0
@@ -171,5 +172,5 @@ class PlantFaults:
             elif f.kind == "offset":
                 x[on] += f.value
             elif f.kind == "hum":
-                x[on] += f.value * np.sin(2.0 * np.pi * HUM_HZ * k[on] * self.dt)
+                x[on] += f.value * libm.sin(2.0 * np.pi * HUM_HZ * k[on] * self.dt)
         return out, (None if status is None else status.tolist())

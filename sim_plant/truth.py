@@ -35,6 +35,7 @@ import numpy as np
 from scipy import signal
 
 from rtexo import muscles as muscle_models
+from rtexo import libm
 from rtexo.config import ConfigError
 from rtexo.emg import EmgBlockPipeline, JointTorqueBound, design_highpass, design_lowpass
 from rtexo.schema import NonNegative, Positive, Section, integer, number
@@ -150,7 +151,7 @@ class MismatchedTruth:
         u = [np.zeros(n) for _ in self.joint_names]
         for ej, model in zip(e, self.models):
             for joint in model.moment_arms:
-                u[self.joint_names.index(joint)] += model.torque(ej, joint, exp=np.exp)
+                u[self.joint_names.index(joint)] += model.torque(ej, joint, exp=libm.exp)
         return [self.bound.bound_array(i, x) for i, x in enumerate(u)]
 
     def _dynamics(self, j: int, e: np.ndarray) -> np.ndarray:

@@ -158,24 +158,67 @@ BURSTS = Path(__file__).resolve().parents[2] / "shared" / "data" / "biceps_burst
 REFERENCE = json.loads((Path(__file__).with_name("data") / "reference_runs.json").read_text())["runs"]
 
 
+_DIGESTS = """
+import hashlib, sys
+import numpy as np
+from rtexo.config import load_config
+from rtexo.simulate import simulate
+controller, human, duration = sys.argv[1], sys.argv[2], float(sys.argv[3]) or None
+r = simulate(load_config(None), controller, human, duration=duration, log=lambda *a, **k: None)
+print(r.state.shape[0], *(hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest() for a in (r.state, r.truth)))
+"""
+
+
+def _numpy_dispatch() -> list[str]:
+    """The CPU features numpy dispatches to on this machine above its baseline (AVX2, AVX-512)."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:                                  # numpy 1.x
+        from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    return [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+
+
+def _digests(controller: str, human: str, duration: float = 0.0, baseline: bool = False) -> list[str]:
+    """(rows, state digest, truth digest) of a simulate run in a fresh process; ``baseline``:
+    with numpy's dispatch turned down to its baseline (NPY_DISABLE_CPU_FEATURES)."""
+    import os
+    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": " ".join(_numpy_dispatch()) if baseline else ""}
+    res = subprocess.run([sys.executable, "-c", _DIGESTS, controller, human, str(duration)], capture_output=True,
+                         text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr
+    return res.stdout.split()
+
+
+def test_the_run_does_not_depend_on_the_cpus_simd_level():
+    """numpy picks its ufunc loops by the CPU (AVX2, AVX-512): a run whose numbers went through
+    them would differ from machine to machine in the last bits (rtexo/libm.py). A 4 s run with
+    numpy's dispatch on and turned down to its baseline has the same digests. (The reference
+    digests below are checked at the baseline, so they hold on every CPU.)"""
+    if not _numpy_dispatch():
+        pytest.skip("numpy dispatches nothing above its baseline on this CPU")
+    on, off = _digests("jsic", "synthetic", 4.0), _digests("jsic", "synthetic", 4.0, baseline=True)
+    assert on == off, f"(rows, state, truth digests) with numpy's {_numpy_dispatch()} on: {on}, off: {off}"
+
+
 @pytest.mark.parametrize("controller, human", [
     ("jsic", "synthetic"),
     pytest.param("jstc", "synthetic", marks=pytest.mark.slow),
     pytest.param("tsic", "synthetic", marks=pytest.mark.slow),
     pytest.param("jsic", "replay", marks=pytest.mark.slow)])
-def test_the_paper_run_is_bit_identical_to_its_reference_recording(cfg, controller, human):
+def test_the_paper_run_is_bit_identical_to_its_reference_recording(controller, human):
     """The reference recordings (tests/data/reference_runs.json) hold the arrays' digests of each
-    run as recorded before the code was restructured: the same numbers, bit for bit."""
-    import hashlib
-    from rtexo.simulate import simulate
+    run, recorded before the code was restructured and re-recorded when the numbers changed on
+    purpose: the same numbers, bit for bit. The run is made with numpy's CPU dispatch at its
+    baseline, so the digests are those of every machine (rtexo/libm.py; the test above holds
+    the dispatched run equal to it)."""
     spec = "synthetic" if human == "synthetic" else f"replay:{BURSTS}"
     if human == "replay" and not BURSTS.exists():
         pytest.skip(f"{BURSTS} is not here (../shared/data)")
-    r = simulate(cfg, controller, spec)
+    rows, state, truth = _digests(controller, spec, baseline=True)
     ref = REFERENCE[f"{controller}/{human}"]
-    assert r.state.shape[0] == ref["rows"]
-    assert hashlib.sha256(np.ascontiguousarray(r.state).tobytes()).hexdigest() == ref["state_sha256"]
-    assert hashlib.sha256(np.ascontiguousarray(r.truth).tobytes()).hexdigest() == ref["truth_sha256"]
+    assert int(rows) == ref["rows"], f"{rows} samples, the reference has {ref['rows']}"
+    assert state == ref["state_sha256"], "the state samples differ from the reference recording's"
+    assert truth == ref["truth_sha256"], "the plant's truth samples differ from the reference recording's"
 
 
 # ------------------------------------------------------------------------------------------------

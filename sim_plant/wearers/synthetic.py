@@ -17,6 +17,7 @@ import numpy as np
 from scipy import signal
 
 from rtexo import muscles as muscle_models
+from rtexo import libm
 from rtexo.config import ConfigError
 from rtexo.emg import JointTorqueBound, design_highpass
 from rtexo.gsf import sigma_s_inverse
@@ -145,10 +146,10 @@ class Wearer:
         if self.M_e <= 0 or n == 0:
             return np.zeros((n, len(t)))
         t = np.mod(t, self.period())
-        wobble = w.baseline_wobble_nm * np.sin(2 * np.pi * w.wobble_hz * t)
+        wobble = w.baseline_wobble_nm * libm.sin(2 * np.pi * w.wobble_hz * t)
         rise = max(0.0, w.peak_nm - w.baseline_nm - w.baseline_wobble_nm)
-        up = rise * 0.5 * (1 - np.cos(np.pi * (t - w.ramp_start_s) / (w.ramp_end_s - w.ramp_start_s)))
-        down = rise * 0.5 * (1 + np.cos(np.pi * (t - w.ramp_end_s) / w.ramp_start_s))
+        up = rise * 0.5 * (1 - libm.cos(np.pi * (t - w.ramp_start_s) / (w.ramp_end_s - w.ramp_start_s)))
+        down = rise * 0.5 * (1 + libm.cos(np.pi * (t - w.ramp_end_s) / w.ramp_start_s))
         ramp = np.where(t <= w.ramp_start_s, 0.0, np.where(t <= w.ramp_end_s, up, down))
         y = np.maximum(0.0, w.baseline_nm + wobble + ramp)
         u_target = sigma_s_inverse(y, self.L_e, self.M_e)
@@ -189,7 +190,7 @@ class Wearer:
             rng = np.random.default_rng([self.w.seed, j, b])
             white = rng.standard_normal(n)
             shaped, self._zi[j] = signal.sosfilt(self.shape_sos, white, zi=self._zi[j])
-            e = inverse_activation(acts[j], self.k_A[j], log1p=np.log1p)                   # inverse of (4)
+            e = inverse_activation(acts[j], self.k_A[j], log1p=libm.log1p)                   # inverse of (4)
             sigma = e * self.mvc[j] * self.gain
             raw = sigma * shaped + self.w.baseline_noise_mV * rng.standard_normal(n)
             block.append(raw)
