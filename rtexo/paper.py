@@ -137,7 +137,10 @@ def run_all(workers: int | None = None, tuned_dir: Path = TUNED, progress=None, 
     from rtexo import sweep
     todo = [t for t in tasks(tuned_dir) if only is None or t[0].startswith(tuple(only))]
     done = sweep.run_local(todo, min(workers or os.cpu_count() or 1, len(todo)), progress, fn=_task)
-    return {name: m for name, m, _ in done}
+    by_name = {name: m for name, m, _ in done}
+    # in the tasks' order, not the order the workers finished them in: results.md is the same
+    # document from run to run
+    return {t[0]: by_name[t[0]] for t in todo if t[0] in by_name}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -468,6 +471,8 @@ def main(argv=None) -> int:
 
     if args.render_only:
         data = read_data((out / "results.md").read_text(encoding="utf-8"))
+        order = [t[0] for t in tasks()]
+        data = {n: data[n] for n in sorted(data, key=lambda n: (order.index(n) if n in order else len(order), n))}
     else:
         data = data_of(run_all(args.workers, progress=progress))
     text = render(data)
