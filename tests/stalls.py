@@ -11,6 +11,7 @@ from __future__ import annotations
 
 STALL_MS = 10.0          # off schedule longer than this: the host stalled it
 _noted: list[float] = []
+_intended: list[tuple[float, float]] = []   # (monotonic start, end) s: the test froze its own process
 _witness: dict = {}      # "path" of its log, "proc"
 _session: dict = {}      # "stall_log": the processes' own stall log
 
@@ -20,8 +21,15 @@ def note(ms: float) -> None:
     _noted.append(ms)
 
 
+def intended(t0: float, t1: float) -> None:
+    """The running test itself froze one of its processes over [t0, t1] (SIGSTOP): a stall of it
+    there is the test's doing, not the host's, and is no evidence for a rerun."""
+    _intended.append((t0, t1))
+
+
 def reset() -> None:
     _noted.clear()
+    _intended.clear()
 
 
 def _read(path: str | None) -> list[tuple[float, float]]:
@@ -48,7 +56,8 @@ def process_log() -> list[tuple[float, float]]:
 
 def longest(t0: float, t1: float) -> float:
     """The longest stall (ms) the running test's own processes recorded in [t0, t1]."""
-    seen = [ms for end, ms in process_log() if end >= t0 and end - ms / 1e3 <= t1 + 0.1]
+    seen = [ms for end, ms in process_log() if end >= t0 and end - ms / 1e3 <= t1 + 0.1
+            and not any(end - ms / 1e3 <= b + 0.1 and end >= a for a, b in _intended)]
     return max(seen + _noted, default=0.0)
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+import stalls
 from rtexo.sdnotify import Notifier, Watchdog
 
 pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
@@ -155,6 +156,7 @@ def test_a_real_controller_notifies_ready_pings_while_it_cycles_and_not_while_fr
         time.sleep(1.0)                                               # longer than WatchdogSec
         resumed = time.monotonic()
         ctrl.proc.send_signal(signal.SIGCONT)
+        stalls.intended(stopped, resumed)                 # our SIGSTOP: no rerun on it
         # a frozen loop sends nothing (a ping sent just before SIGSTOP may be read a little late)
         assert listener.pings(stopped + 0.1, resumed) == []
         time.sleep(1.0)
@@ -197,6 +199,7 @@ def test_a_hung_loop_stops_the_pings_the_drives_quick_stop_and_the_controller_fa
         time.sleep(1.2)                                   # beyond WatchdogSec and every drive timeout
         resumed = time.monotonic()
         ctrl.proc.send_signal(signal.SIGCONT)
+        stalls.intended(stopped, resumed)                 # our SIGSTOP: no rerun on it
         assert listener.pings(stopped + 0.1, resumed) == []
         assert ctrl.wait(timeout=30) == 1, "\n".join(ctrl.lines)
     finally:
