@@ -200,7 +200,9 @@ def main(argv=None) -> int:
     import bench_sweep
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        bench_sweep.main(["--runs", "200", "--process-runs", "2", "--serial-runs", "1"])
+        # issue 13 asks for 1000 runs in 60 s: measured, not extrapolated from fewer (each group's
+        # pilot run is a fixed cost that fewer runs would overweight)
+        bench_sweep.main(["--runs", "1000", "--process-runs", "2", "--serial-runs", "1"])
     sweep = json.loads(buf.getvalue())
     from rtexo.busload import load_percent
     from rtexo.config import load_config

@@ -566,7 +566,11 @@ class JsicLanes:
         return state, truth
 
 
-LANE_CHUNK = 200         # lanes per numpy pass: 18 columns x 36 201 cycles x 200 lanes = 1 GB
+# the lanes of one numpy pass: as many as fit this many bytes of samples (18 columns x 36 201
+# cycles x 8 bytes = 5.2 MB a lane for the paper run: 590 lanes). Each numpy call of a cycle costs
+# ~1 us plus its elements, so fewer, wider passes are faster: 1000 runs on 2 cores took 65 s in
+# passes of 200 lanes, 44 s in one pass per core (bench/bench_sweep.py)
+LANE_BYTES = 3 << 30
 
 
 def run_lanes(raw: dict, source: str, runs: list[dict], controller: str, duration: float | None,
@@ -579,8 +583,10 @@ def run_lanes(raw: dict, source: str, runs: list[dict], controller: str, duratio
     p = engine.pilot
     rows: list = [None] * len(runs)
     done = 0
-    for start in range(0, len(runs), LANE_CHUNK):
-        chunk = list(range(start, min(len(runs), start + LANE_CHUNK)))
+    per_lane = (len(JsicLanes.STATE_COLS) + len(JsicLanes.TRUTH_COLS)) * p.state.shape[0] * 8
+    lanes_per_pass = max(1, LANE_BYTES // per_lane)
+    for start in range(0, len(runs), lanes_per_pass):
+        chunk = list(range(start, min(len(runs), start + lanes_per_pass)))
         ok = engine.run(chunk)
         if not engine.verified:
             break
