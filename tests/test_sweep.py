@@ -268,3 +268,16 @@ def test_only_gain_sweeps_of_jsic_on_the_paper_arm_are_lanes():
     assert not sweep.vector_lanes(raw, [{}, {"plant.wearer.synthetic.seed": 3}], "jsic")
     assert not sweep.vector_lanes(raw, [{}, {"controller": "jstc"}], "jsic")
     assert not sweep.vector_lanes(raw, [{"duration": 1.0}, {"duration": 2.0}], "jsic")
+
+
+def test_lanes_in_several_numpy_passes_give_the_rows_of_one(monkeypatch):
+    """run_lanes splits a group into passes by the bytes of samples they hold (sweep.LANE_BYTES):
+    passes of 2 lanes (2, 2, 1) give the rows of one pass of 5, digests included."""
+    raw = read_yaml(PAPER)
+    one = sweep.run_lanes(raw, PAPER, LANES, "jsic", 1.0, digests=True)
+    per_lane = (len(sweep.JsicLanes.STATE_COLS) + len(sweep.JsicLanes.TRUTH_COLS)) * 1201 * 8
+    monkeypatch.setattr(sweep, "LANE_BYTES", 2 * per_lane + 1)
+    several = sweep.run_lanes(raw, PAPER, LANES, "jsic", 1.0, digests=True)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+    assert [r["lane"] for r in several] == ["vectorised"] * len(LANES)
+    assert strip(several) == strip(one)
