@@ -56,9 +56,14 @@ def sigma_s_array(x, L: float, M: float):
     from rtexo import libm
     if M == L:
         return np.where(np.abs(x) <= L, x, np.sign(x) * L)
-    s = np.sign(x)
-    tail = np.clip(s * L + (M - L) * libm.tanh((x - s * L) / (M - L)), -M, M)
-    return np.where(np.abs(x) <= L, x, tail)
+    x = np.asarray(x, dtype=float)
+    out = x.copy()
+    tail = np.abs(x) > L                      # the tail's tanh only where it applies
+    if tail.any():
+        xt = x[tail]
+        s = np.sign(xt)
+        out[tail] = np.clip(s * L + (M - L) * libm.tanh((xt - s * L) / (M - L)), -M, M)
+    return out
 
 
 def sigma_s_inverse(y, L: float, M: float):
@@ -70,6 +75,9 @@ def sigma_s_inverse(y, L: float, M: float):
     y = np.asarray(y, dtype=float)
     if M == L:
         return y
-    yc = np.clip(y, -M * (1 - 1e-9), M * (1 - 1e-9))
-    tail = np.sign(yc) * (L + (M - L) * libm.arctanh(np.clip((np.abs(yc) - L) / (M - L), 0.0, 1.0 - 1e-16)))
-    return np.where(np.abs(y) <= L, y, tail)
+    out = y.copy()
+    tail = np.abs(y) > L                      # the tail's arctanh only where it applies
+    if tail.any():
+        yc = np.clip(y[tail], -M * (1 - 1e-9), M * (1 - 1e-9))
+        out[tail] = np.sign(yc) * (L + (M - L) * libm.arctanh(np.clip((np.abs(yc) - L) / (M - L), 0.0, 1.0 - 1e-16)))
+    return out

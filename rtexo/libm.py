@@ -29,11 +29,21 @@ def _lift(f, doc: str):
     return g
 
 
-def _exp(x: float) -> float:
-    return math.exp(x) if x < 709.782712893384 else math.inf
+_EXP_MAX = 709.782712893384                  # math.exp overflows (raises) beyond this
 
 
-exp = _lift(_exp, "math.exp per element (inf past the float range, as numpy's)")
+def exp(x):
+    """math.exp per element (inf past the float range, as numpy's)."""
+    a = np.asarray(x, dtype=float)
+    big = a > _EXP_MAX
+    if big.any():
+        out = _exp_lifted(np.where(big, 0.0, a))
+        out[big] = math.inf
+        return out
+    return _exp_lifted(a)
+
+
+_exp_lifted = _lift(math.exp, "math.exp per element, below its overflow")
 sin = _lift(math.sin, "math.sin per element")
 cos = _lift(math.cos, "math.cos per element")
 tanh = _lift(math.tanh, "math.tanh per element")

@@ -29,6 +29,12 @@ from sim_plant.cia402_device import EMCY_ENCODER, Cia402Drive, DriveLimits
 from sim_plant.emg_device import SCALE_MV, EmgAmplifier
 
 BLOCK = 1000   # the wearer's EMG comes in blocks of this many cycles
+# A block takes ~1.2 ms to make (the wearer's activations ~0.4 ms, its raw EMG ~0.35 ms, the true
+# torque's pre-processing ~0.5 ms): more than the slack between a cycle's commands and the next SYNC. It is made in
+# stages over the last PREFETCH cycles of the block before, one stage a cycle, so the answer to
+# no SYNC waits for it (in one cycle, the answers after each block boundary came up to 0.6 ms
+# late: the collect window).
+PREFETCH = 4
 EPOCH, PERIOD = (0x2F00, 0), (0x1006, 0)
 
 
@@ -65,6 +71,7 @@ class PlantNode:
                              "use plant.wearer.torque_source: emg_model")
         self.truth_emg = truth.make(pc)            # the wearer's true torque from its EMG (sim_plant/truth.py)
         self._block = -1
+        self._pending: dict | None = None     # the next block, made in stages (PREFETCH)
         self._emg_q: list[list[float]] = []
         self._tau_true: list[list[float]] = []
         self.tau_e = [0.0] * cfg.n_joints
@@ -135,8 +142,11 @@ class PlantNode:
             return
         self._step()
         self._advanced = True
-        if (self.k + 1) // BLOCK != self._block:
-            self._load_block((self.k + 1) // BLOCK)
+        b, i = divmod(self.k + 1, BLOCK)
+        if b != self._block:
+            self._load_block(b)
+        elif i >= BLOCK - PREFETCH:
+            self._prefetch(b + 1, i - (BLOCK - PREFETCH))
 
     def _next_k(self, counter: int) -> int:
         """The cycle of a SYNC with this counter: TIME's when one came (once aligned, a TIME that
@@ -232,18 +242,46 @@ class PlantNode:
     def _load_block(self, b: int) -> None:
         """The EMG amplifier's samples as it quantises them (0.1 uV, 16 bit) and the wearer's
         true torque: the muscle model of that EMG through the same pre-processing (its filters
-        carry their state from block to block)."""
-        raw = self.wearer.block(b)
-        q = np.clip(np.round(raw / SCALE_MV), -32768, 32767) * SCALE_MV
-        truth = self.truth_emg.process(q)
-        self._emg_status_block = None
-        if self.faults is not None:        # the amplifier's faults: after the truth, which they do not touch
-            sent, status = self.faults.emg_block(b, raw, 32767 * SCALE_MV)
-            q = np.clip(np.round(sent / SCALE_MV), -32768, 32767) * SCALE_MV
-            self._emg_status_block = status
-        self._emg_q = q.tolist()
-        self._tau_true = [t.tolist() for t in truth]
+        carry their state from block to block). Block b as prefetched when it was (the same
+        arithmetic in the same order), else made now."""
+        p, self._pending = self._pending, None
+        if p is None or p["b"] != b or "done" not in p:
+            # a jump (or the first block): the truth's filters go on from whatever block they
+            # processed last, as they would have without the prefetch
+            p = {"b": b}
+            for stage in range(PREFETCH):
+                self._stage(p, stage)
+        self._emg_status_block = p["status"]
+        self._emg_q = p["q"]
+        self._tau_true = p["tau_true"]
         self._block = b
+
+    def _prefetch(self, b: int, stage: int) -> None:
+        if stage == 0:
+            self._pending = {"b": b}
+        p = self._pending
+        if p is not None and p["b"] == b:
+            self._stage(p, stage)
+
+    def _stage(self, p: dict, stage: int) -> None:
+        b = p["b"]
+        if stage == 0:                                   # what the wearer can make ahead
+            prepare = getattr(self.wearer, "prepare", None)
+            if prepare is not None:
+                prepare(b)
+        elif stage == 1:                                 # the wearer's raw EMG
+            p["raw"] = self.wearer.block(b)
+        elif stage == 2:                                 # the amplifier's quanta, the true torque
+            p["q"] = np.clip(np.round(p["raw"] / SCALE_MV), -32768, 32767) * SCALE_MV
+            p["truth"] = self.truth_emg.process(p["q"])
+        else:
+            q, status = p["q"], None
+            if self.faults is not None:    # the amplifier's faults: after the truth, which they do not touch
+                sent, status = self.faults.emg_block(b, p["raw"], 32767 * SCALE_MV)
+                q = np.clip(np.round(sent / SCALE_MV), -32768, 32767) * SCALE_MV
+            p["q"], p["status"] = q.tolist(), status
+            p["tau_true"] = [t.tolist() for t in p["truth"]]
+            p["done"] = True
 
     def run_without_sync(self, cycles: int):
         """The master is silent (wall clock, no SYNC): the arm and the devices' protections go on.

@@ -208,3 +208,28 @@ def test_replay_accepts_a_trailing_blank_line(cfg, tmp_path, pc):
     path = tmp_path / "blank_line.csv"
     path.write_text("time_s,biceps_mV\n0.000,0.1\n0.001,0.2\n\n", encoding="utf-8")
     assert wearers.make(f"replay:{path}", pc).describe()["samples"] == 2
+
+
+def test_the_plant_makes_each_emg_block_in_stages_ahead_of_it():
+    """A block of the wearer's EMG costs more than a cycle's slack (sim_plant/node.py, PREFETCH):
+    the plant makes it over the last cycles of the block before, one stage a cycle (the wearer's
+    activations, its raw EMG, the true torque), and the block boundary finds it made. Stage by
+    stage, by the cycle each piece of work ran in."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent))
+    from nodes import NodePair
+    from sim_plant import node as plant_node
+    pair = NodePair()
+    plant = pair.p
+    calls = []
+    for obj, name in ((plant.wearer, "_amplitudes"), (plant.wearer, "_make_block"), (plant.truth_emg, "process")):
+        f = getattr(obj, name)
+        setattr(obj, name, lambda *a, _f=f, _n=name: (calls.append((_n, plant.k)), _f(*a))[1])
+    for _ in range(2100):
+        pair.step()
+    B, P = plant_node.BLOCK, plant_node.PREFETCH
+    later = [(name, k % B) for name, k in calls if k is not None and k >= B - P - 1]
+    # blocks 1 and 2: stage s in the advance of cycle k = B - P - 1 + s (of the block before),
+    # the one that integrates [k, k + 1]; nothing of the making at the boundary itself
+    assert later == [("_amplitudes", B - P - 1), ("_make_block", B - P), ("process", B - P + 1)] * 2, later

@@ -105,6 +105,7 @@ class Wearer:
         self._zi = [np.zeros((self.shape_sos.shape[0], 2)) for _ in muscles]
         self.n_muscles = len(muscles)
         self._block_index = -1
+        self._prepared: tuple | None = None    # (b, amplitudes): prepare(b)'s part of block b
         self._block: list[list[float]] = []
         self.saturated = False
 
@@ -148,9 +149,14 @@ class Wearer:
         t = np.mod(t, self.period())
         wobble = w.baseline_wobble_nm * libm.sin(2 * np.pi * w.wobble_hz * t)
         rise = max(0.0, w.peak_nm - w.baseline_nm - w.baseline_wobble_nm)
-        up = rise * 0.5 * (1 - libm.cos(np.pi * (t - w.ramp_start_s) / (w.ramp_end_s - w.ramp_start_s)))
-        down = rise * 0.5 * (1 + libm.cos(np.pi * (t - w.ramp_end_s) / w.ramp_start_s))
-        ramp = np.where(t <= w.ramp_start_s, 0.0, np.where(t <= w.ramp_end_s, up, down))
+        # the rise's and the relaxation's cosines only over their own stretch of the period
+        ramp = np.zeros(len(t))
+        up = (t > w.ramp_start_s) & (t <= w.ramp_end_s)
+        tu = t[up]
+        ramp[up] = rise * 0.5 * (1 - libm.cos(np.pi * (tu - w.ramp_start_s) / (w.ramp_end_s - w.ramp_start_s)))
+        down = t > w.ramp_end_s
+        td = t[down]
+        ramp[down] = rise * 0.5 * (1 + libm.cos(np.pi * (td - w.ramp_end_s) / w.ramp_start_s))
         y = np.maximum(0.0, w.baseline_nm + wobble + ramp)
         u_target = sigma_s_inverse(y, self.L_e, self.M_e)
         a = (u_target - self.passive) / self.active_gain
@@ -179,10 +185,22 @@ class Wearer:
             self._make_block(b)
         return self._array
 
+    def prepare(self, b: int) -> None:
+        """The part of block(b) that needs nothing of the block before (the activations and their
+        inverse of (4)), made ahead: the plant spreads the making of a block over cycles."""
+        if b != self._block_index and (self._prepared is None or self._prepared[0] != b):
+            self._prepared = (b, self._amplitudes(b))
+
+    def _amplitudes(self, b: int) -> list[np.ndarray]:
+        """The normalised EMG amplitude e per muscle over block b (inverse of (4))."""
+        t = (b * BLOCK + np.arange(BLOCK)) / self.fs
+        acts = self.activations_block(t)
+        return [inverse_activation(acts[j], self.k_A[j], log1p=libm.log1p) for j in range(self.n_muscles)]
+
     def _make_block(self, b: int) -> None:
         n = BLOCK
-        t = (b * n + np.arange(n)) / self.fs
-        acts = self.activations_block(t)
+        p, self._prepared = self._prepared, None
+        amplitudes = p[1] if p is not None and p[0] == b else self._amplitudes(b)
         if b != self._block_index + 1:
             self._zi = [np.zeros((self.shape_sos.shape[0], 2)) for _ in range(self.n_muscles)]
         block = []
@@ -190,7 +208,7 @@ class Wearer:
             rng = np.random.default_rng([self.w.seed, j, b])
             white = rng.standard_normal(n)
             shaped, self._zi[j] = signal.sosfilt(self.shape_sos, white, zi=self._zi[j])
-            e = inverse_activation(acts[j], self.k_A[j], log1p=libm.log1p)                   # inverse of (4)
+            e = amplitudes[j]                                                                  # inverse of (4)
             sigma = e * self.mvc[j] * self.gain
             raw = sigma * shaped + self.w.baseline_noise_mV * rng.standard_normal(n)
             block.append(raw)
