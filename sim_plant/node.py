@@ -245,23 +245,28 @@ class PlantNode:
         carry their state from block to block). Block b as prefetched when it was (the same
         arithmetic in the same order), else made now."""
         p, self._pending = self._pending, None
-        if p is None or p["b"] != b or "done" not in p:
+        if p is None or p["b"] != b:
             # a jump (or the first block): the truth's filters go on from whatever block they
             # processed last, as they would have without the prefetch
-            p = {"b": b}
-            for stage in range(PREFETCH):
-                self._stage(p, stage)
+            p = {"b": b, "next": 0}
+        self._run_stages(p, PREFETCH - 1)             # what a lost SYNC left undone, or all
         self._emg_status_block = p["status"]
         self._emg_q = p["q"]
         self._tau_true = p["tau_true"]
         self._block = b
 
     def _prefetch(self, b: int, stage: int) -> None:
-        if stage == 0:
-            self._pending = {"b": b}
         p = self._pending
-        if p is not None and p["b"] == b:
-            self._stage(p, stage)
+        if p is None or p["b"] != b:
+            p = self._pending = {"b": b, "next": 0}
+        self._run_stages(p, stage)
+
+    def _run_stages(self, p: dict, last: int) -> None:
+        """The stages of block p["b"] up to ``last``, in order: a cycle whose SYNC was lost ran
+        no advance(), so the next one does its stage too."""
+        while p["next"] <= last:
+            self._stage(p, p["next"])
+            p["next"] += 1
 
     def _stage(self, p: dict, stage: int) -> None:
         b = p["b"]
@@ -281,7 +286,6 @@ class PlantNode:
                 q = np.clip(np.round(sent / SCALE_MV), -32768, 32767) * SCALE_MV
             p["q"], p["status"] = q.tolist(), status
             p["tau_true"] = [t.tolist() for t in p["truth"]]
-            p["done"] = True
 
     def run_without_sync(self, cycles: int):
         """The master is silent (wall clock, no SYNC): the arm and the devices' protections go on.

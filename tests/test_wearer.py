@@ -233,3 +233,23 @@ def test_the_plant_makes_each_emg_block_in_stages_ahead_of_it():
     # blocks 1 and 2: stage s in the advance of cycle k = B - P - 1 + s (of the block before),
     # the one that integrates [k, k + 1]; nothing of the making at the boundary itself
     assert later == [("_amplitudes", B - P - 1), ("_make_block", B - P), ("process", B - P + 1)] * 2, later
+
+
+@pytest.mark.parametrize("lost", [996, 997, 998, 999])
+def test_a_sync_lost_while_a_block_is_made_ahead_leaves_the_block_as_it_is(lost):
+    """A lost SYNC runs no advance() in its cycle, so that cycle's stage of the next block's
+    making runs with the next one: the block after the boundary is the same EMG and true torque
+    as with no SYNC lost (a stage skipped once crashed the plant on a missing piece)."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent))
+    from nodes import NodePair
+    blocks = []
+    for skip in (None, lost):
+        pair = NodePair()
+        for k in range(1003):
+            if k != skip:
+                pair.step(k=k)
+        blocks.append((pair.p._block, pair.p._emg_q, pair.p._tau_true))
+    assert blocks[0][0] == 1
+    assert blocks[1] == blocks[0]
