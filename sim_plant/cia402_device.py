@@ -87,6 +87,11 @@ class Cia402Drive(CanopenDevice):
         self._timeout_us = round(limits.command_timeout_s * 1e6)
         self._stop_us = round(limits.quick_stop_max_s * 1e6)
         self._k_mode, self._k_target = od_key(MODES, 0), od_key(TARGET_TORQUE, 0)
+        self._scaling_keys = tuple(od_key(i, s) for i, s in (
+            (RATED_TORQUE, 0), (GEAR_RATIO, 1), (GEAR_RATIO, 2), (ENCODER_RESOLUTION, 1), (ENCODER_RESOLUTION, 2)))
+        self._k_max_torque = od_key(MAX_TORQUE, 0)
+        self._scaling_raw: tuple | None = None
+        self._scaling_val = (1.0, 0.0, 0.0)
         self.add_reader(STATUSWORD, 0, lambda: cia402.statusword(self.state))
         self.add_reader(MODES_DISPLAY, 0, lambda: self._values[self._k_mode])
         self.add_reader(POSITION_ACTUAL, 0, self._position_actual)
@@ -132,7 +137,7 @@ class Cia402Drive(CanopenDevice):
     @property
     def torque_limit_nm(self) -> float:
         """min(T_i, 0x6072 max torque) at the joint."""
-        return min(self.limits.torque_limit_nm, self.get(MAX_TORQUE) * self._nm_per_mille())
+        return min(self.limits.torque_limit_nm, self._values[self._k_max_torque] * self._scaling()[1])
 
     @property
     def statusword(self) -> int:
@@ -157,15 +162,29 @@ class Cia402Drive(CanopenDevice):
             self.state = S.FAULT
 
     # -- scaling (0x6076, 0x608F, 0x6091) ------------------------------------------------------------
+    def _scaling(self) -> tuple[float, float, float]:
+        """(gear ratio, joint Nm per 1 per mille of the rated torque, increments per joint rad)
+        from the objects as they are now; worked out again only when one of them changed (they
+        are read several times a cycle, and written only by SDO in pre-operational)."""
+        v = self._values
+        k0, k1, k2, k3, k4 = self._scaling_keys
+        raw = (v[k0], v[k1], v[k2], v[k3], v[k4])
+        if raw != self._scaling_raw:
+            rated, g1, g2, e1, e2 = raw
+            gear = g1 / g2
+            self._scaling_raw = raw
+            self._scaling_val = (gear, rated * gear * 1e-6, e1 / e2 * gear / _TWO_PI)
+        return self._scaling_val
+
     def _gear(self) -> float:
-        return self.get(GEAR_RATIO, 1) / self.get(GEAR_RATIO, 2)
+        return self._scaling()[0]
 
     def _nm_per_mille(self) -> float:
         """Joint Nm per 1 per mille of the motor rated torque (mNm)."""
-        return self.get(RATED_TORQUE) * self._gear() * 1e-6
+        return self._scaling()[1]
 
     def _increments_per_rad(self) -> float:
-        return self.get(ENCODER_RESOLUTION, 1) / self.get(ENCODER_RESOLUTION, 2) * self._gear() / _TWO_PI
+        return self._scaling()[2]
 
     def _position_actual(self) -> int:
         return _clamp(round(self._q * self._increments_per_rad()), _I32)
