@@ -201,7 +201,13 @@ def test_a_recording_per_start_on_the_network_epoch(tmp_path):
     assert times[f"rtexo/{ROBOT}/state"] == [epoch + round((k + run_k0) * 1e6) for k in ks]
     assert all(before < t < after for topic in times.values() for t in topic)
     events = times[f"rtexo/{ROBOT}/log"]
-    assert events == sorted(events) and events[0] == epoch                # INIT -> CONNECTING at cycle 0
+    # INIT -> CONNECTING in the first cycle the loop ran: cycle 0, unless the boot took longer than
+    # its budget (timing.boot_budget_s; a host stall during the boot), then the cycle the clock had
+    # reached (rtexo/runtime.py boot)
+    import numpy as np
+    first_k = int(np.load(str(stats) + ".sync.npy")[0, 0])
+    assert events == sorted(events) and events[0] == epoch + first_k * 10**6, \
+        f"first event at {events[0] - epoch} ns after the epoch, the first cycle ({first_k}) at {first_k * 10**6} ns"
 
     # the plant's truth: the epoch the master wrote to its devices (0x2F00, in us), so the truth of
     # cycle k carries the state's stamp of cycle k to the microsecond
