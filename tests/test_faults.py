@@ -798,13 +798,19 @@ EMG_FIRST_S, EMG_EVERY_S, EMG_LENGTH_S = 1.51, 2.0, 1.0
 # to the end (as tests/test_emg.py holds in process). Until its cause is found the case is slow.
 EMG_VALUE = {"hum": 1.0}
 EMG_SCHEDULE = {kind: EMG_FIRST_S + i * EMG_EVERY_S for i, kind in enumerate(EMG_CASES)}
+EMG_SLOW = {"hum"}          # scheduled (last) only when slow cases run: 2 s less of make test's run
+
+
+def _slow_selected(config) -> bool:
+    return "slow" in (config.getoption("markexpr") or "") or bool(os.environ.get("RTEXO_SLOW"))
 
 
 @pytest.fixture(scope="module")
-def emg_run(tmp_path_factory):
-    spec = ",".join(f"{EMG_CASES[kind][0]}:ch1@{at:.2f}+{EMG_LENGTH_S:g}"
-                    + (f"={EMG_VALUE[kind]:g}" if kind in EMG_VALUE else "") for kind, at in EMG_SCHEDULE.items())
-    last_end = max(EMG_SCHEDULE.values()) + EMG_LENGTH_S
+def emg_run(tmp_path_factory, request):
+    kinds = [kind for kind in EMG_SCHEDULE if kind not in EMG_SLOW or _slow_selected(request.config)]
+    spec = ",".join(f"{EMG_CASES[kind][0]}:ch1@{EMG_SCHEDULE[kind]:.2f}+{EMG_LENGTH_S:g}"
+                    + (f"={EMG_VALUE[kind]:g}" if kind in EMG_VALUE else "") for kind in kinds)
+    last_end = max(EMG_SCHEDULE[kind] for kind in kinds) + EMG_LENGTH_S
     run = scenario(tmp_path_factory.mktemp("emg"), emg_fault=spec, duration=last_end + 1.0)
     _assert_rides_through(run)                     # degrade is not a fault (emg.on_bad_channel)
     return run
@@ -814,7 +820,7 @@ def _first_event_from(run: Run, kind: str, words: str, k0: int) -> int | None:
     return next((int(k) for k, kd, text in run.events if kd == kind and words in text and k >= k0), None)
 
 
-@pytest.mark.parametrize("kind", [pytest.param(kind, marks=pytest.mark.slow) if kind == "hum" else kind
+@pytest.mark.parametrize("kind", [pytest.param(kind, marks=pytest.mark.slow) if kind in EMG_SLOW else kind
                                   for kind in EMG_CASES])
 def test_emg_fault_degrades_tau_e_then_recovers(emg_run, kind):
     run = emg_run

@@ -238,7 +238,8 @@ def test_plant_node_takes_any_frames(seed):
     plant = pair.p
     n = 0
     for k in range(100):
-        counter = k % 240 + 1 if rng.random() < 0.9 else rng.randrange(256)
+        # a jumped counter makes the plant run up to 255 cycles to reach it: a few per example
+        counter = k % 240 + 1 if rng.random() < 0.97 else rng.randrange(256)
         plant.on_frame(cia301.SYNC_ID, cia301.encode_sync(counter))
         plant.advance()
         for _ in range(rng.randrange(16)):      # frames are cheap, the cycles a counter jump adds are not

@@ -82,9 +82,9 @@ def _rehearse(out: Path, *args) -> subprocess.CompletedProcess:
 
 
 def _export(mcap: Path, csv: Path) -> bytes:
-    res = subprocess.run([PY, "-m", "rtexo_tools.telemetry", "export", str(mcap), "--csv", str(csv)], cwd=ROOT,
-                         capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stderr
+    # the export command in this process (as its own process: test_simulate's paper run)
+    from rtexo_tools.telemetry import main as telemetry
+    assert telemetry(["export", str(mcap), "--csv", str(csv)]) == 0
     return csv.read_bytes()
 
 
@@ -102,9 +102,8 @@ def test_lockstep_rehearsal_is_bit_identical_to_simulate(tmp_path):
     assert a.count(b"\n") == 3000 + 200 + 1 + 1          # RUNNING, the 0.2 s hold, STOPPED, header
     assert a == b
     # the paper's figures regenerate from the rehearsal's recording alone
-    plot = subprocess.run([PY, "-m", "rtexo_tools.telemetry", "plot", str(tmp_path / "rehearse" / "run.mcap"),
-                           "--out", str(tmp_path / "plots")], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert plot.returncode == 0, plot.stderr
+    from rtexo_tools.telemetry import main as telemetry
+    assert telemetry(["plot", str(tmp_path / "rehearse" / "run.mcap"), "--out", str(tmp_path / "plots")]) == 0
     for n in ("fig1_muscle_torque", "fig2_errors", "fig3_torques", "fig4_impedance"):
         png = (tmp_path / "plots" / f"{n}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

@@ -23,10 +23,15 @@ def _run(*args, cwd=ROOT):
                           timeout=300)
 
 
-def _export(mcap: Path, csv_path: Path) -> None:
-    res = subprocess.run([sys.executable, "-m", "rtexo_tools.telemetry", "export", str(mcap), "--csv", str(csv_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stderr
+def _export(mcap: Path, csv_path: Path, process: bool = False) -> None:
+    """The export command, as its own process (``process``: as users run it) or in this one."""
+    if process:
+        res = subprocess.run([sys.executable, "-m", "rtexo_tools.telemetry", "export", str(mcap), "--csv",
+                              str(csv_path)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        return
+    from rtexo_tools.telemetry import main as telemetry
+    assert telemetry(["export", str(mcap), "--csv", str(csv_path)]) == 0
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -42,7 +47,7 @@ def paper_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
     res = _run("simulate", "--config", "config/paper.yaml", "--out", str(out), "--quiet")
     assert res.returncode == 0, res.stderr
-    _export(out / "run.mcap", out / "run.csv")
+    _export(out / "run.mcap", out / "run.csv", process=True)
     cols, header = _read_csv(out / "run.csv")
     return out, cols, header
 
