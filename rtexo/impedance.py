@@ -9,7 +9,6 @@ elapsed time, not of one cycle.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 
 class ImpedanceFilter:
@@ -26,6 +25,7 @@ class ImpedanceFilter:
     def _coefficients(self, period: float) -> list:
         coef = self._cache.get(period)
         if coef is None:
+            from scipy.linalg import expm       # here: `rtexo check` and --help need no scipy
             coef = []
             for h, d, k in zip(self.h, self.d, self.k):
                 # the augmented matrix exponential gives Ad and Bd of x' = A x + B tau in one call
