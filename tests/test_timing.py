@@ -115,7 +115,13 @@ def test_three_seconds_at_1khz(tmp_path):
 def test_overruns_the_loop_causes_after_its_commands_are_counted_apart():
     """A sample sink that takes 3 ms in three cycles (as a blocked telemetry put would) makes
     three overruns the loop caused itself after its commands went out: counted in
-    overruns_after_cycle, apart from the wake-ups that come late from sleep."""
+    overruns_after_cycle, apart from the wake-ups that come late from sleep.
+
+    The sink stalls a cycle whose commands went out within a cycle of its deadline (from the
+    500th, 1000th and 1500th sample on, at the first such cycle): one the host had already made
+    later than that is late before its commands, which the loop rightly does not count as its
+    own (this test's loop runs without SCHED_FIFO: a run on a busy host had one of its three
+    stalls land on a cycle whose commands were 2 ms late)."""
     from rtexo.buses import open_bus
     from rtexo.config import load_config
     from rtexo.cycle import Cycle
@@ -130,20 +136,30 @@ def test_overruns_the_loop_causes_after_its_commands_are_counted_apart():
     cfg = load_config()
     # in this process: no SCHED_FIFO or mlockall, which the test session and every process it
     # starts afterwards would inherit
-    cfg = cfg.replace(timing=msgspec.structs.replace(cfg.timing, sched_fifo_priority=0, mlockall=False))
+    cfg = cfg.replace(timing=msgspec.structs.replace(cfg.timing, sched_fifo_priority=0, mlockall=False),
+                      # the plant starts beside it: its interpreter may take seconds on a busy host
+                      bus=msgspec.structs.replace(cfg.bus, boot_timeout_s=30.0))
     node = Cycle(cfg, "jsic", duration=2.0)
     transport = Transport(open_bus("udp_loopback", f"239.74.163.2:{port}"))
     samples = [0]
     stalled = []                  # the cycles whose sink call was made to take 3 ms
+    due = [500, 1000, 1500]       # from these samples on
+    skipped_late = []             # cycles passed over: their commands went out a cycle late
 
     def sink(sample):
         samples[0] += 1
-        if samples[0] in (500, 1000, 1500):
-            stalled.append(node.k)
-            time.sleep(0.003)
+        if due and samples[0] >= due[0]:
+            k = node.k
+            if time.monotonic() < loop._t0 + (k + 1) * cfg.cycle.dt:     # the loop's clock and epoch
+                due.pop(0)
+                stalled.append(k)
+                t = time.monotonic()
+                while time.monotonic() - t < 0.003:
+                    time.sleep(0.003 - (time.monotonic() - t))
+            else:
+                skipped_late.append(k)
 
     try:
-        time.sleep(1.0)
         loop = ControllerLoop(cfg, node, transport, "realtime", sink=sink, log=lambda message: None)
         code = loop.run()
     finally:
@@ -158,5 +174,7 @@ def test_overruns_the_loop_causes_after_its_commands_are_counted_apart():
     # host may add overruns of its own (this process runs without SCHED_FIFO): those are real too
     # and are not this test's business
     counted = set(s.after_cycle_k)
-    assert len(stalled) == 3 and all(k in counted for k in stalled), \
+    assert len(stalled) == 3, \
+        f"expected 3 stalls injected, got {len(stalled)} ({len(skipped_late)} cycles passed over as late)"
+    assert all(k in counted for k in stalled), \
         f"expected the stalled cycles {stalled} among those counted as after-cycle overruns, got {sorted(counted)}"
