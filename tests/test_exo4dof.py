@@ -259,9 +259,14 @@ def realtime(exo, tmp_path_factory):
     for attempt in range(2):
         channel = f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"
         plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--config", str(EXO_YAML), "--bus", channel,
-                                  "--no-telemetry", "--quiet"], cwd=ROOT, stderr=subprocess.DEVNULL)
+                                  "--no-telemetry"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
         try:
-            time.sleep(1.0)
+            # the controller boots once the plant listens (its interpreter and pinocchio may take
+            # seconds on a busy host, longer than the 2 s the master waits for boot-ups)
+            deadline = time.monotonic() + 60
+            for line in iter(plant.stderr.readline, ""):
+                if "ready on" in line or time.monotonic() > deadline:
+                    break
             res = subprocess.run([PY, "-m", "rtexo", "run", "--config", str(EXO_YAML), "--bus", channel,
                                   "--duration", "3", "--no-telemetry", "--quiet", "--record", str(out / "run.mcap"),
                                   "--stats", str(out / "loop.json")], cwd=ROOT, capture_output=True, text=True,
