@@ -11,7 +11,6 @@ followed it modulo 256: a plant that missed the first 300 SYNCs ran 256 cycles o
 from __future__ import annotations
 
 import json
-import random
 import signal
 import subprocess
 import sys
@@ -27,6 +26,7 @@ from rtexo.config import load_config
 from rtexo.fieldbus import cia301
 from rtexo.supervisor import State
 from sim_plant.faults import PlantFaults, parse_drive_faults
+from ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -103,7 +103,7 @@ def test_a_plant_that_ran_on_its_own_clock_takes_the_masters_cycle_when_sync_res
 
 
 def _port() -> int:
-    return random.randint(20000, 59999)
+    return free_port()
 
 
 def _stop(p: subprocess.Popen, sig=signal.SIGTERM) -> int | None:

@@ -8,7 +8,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import random
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from rtexo import busload, dynamics, report
 from rtexo.bounds import derive
 from rtexo.config import ConfigError, config_from_dict, load_config, read_yaml
 from rtexo.trajectories import reach
+from ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 EXO_YAML = ROOT / "config" / "exo4dof.yaml"
@@ -257,7 +257,7 @@ def realtime(exo, tmp_path_factory):
     once more if the host stalled the VM past the 0.1 s stale limit (tests/test_timing.py)."""
     out = tmp_path_factory.mktemp("exo-rt")
     for attempt in range(2):
-        channel = f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"
+        channel = f"udp_loopback:239.74.163.2:{free_port()}"
         plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--config", str(EXO_YAML), "--bus", channel,
                                   "--no-telemetry"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
         try:

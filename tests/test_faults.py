@@ -48,6 +48,7 @@ from rtexo.fields import STATE_FIELDS, TRUTH_FIELDS
 from rtexo.supervisor import State
 from sim_plant.config import plant_config
 from rtexo.recording import TruncatedRecordingError, read_run, read_sample_log
+from ports import free_port
 
 pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
 
@@ -79,7 +80,7 @@ def _slow_cases_only_when_asked(request):
 
 
 def _port() -> int:
-    return random.randint(20000, 59999)
+    return free_port()
 
 
 def _wait_for(path: Path, text: str, timeout: float, proc: subprocess.Popen | None = None) -> bool:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import re
 import signal
 import struct
@@ -28,6 +27,7 @@ from rtexo.recording import LOG_SCHEMA, RunWriter, log_topic, state_topic, timin
 from rtexo_tools.foxglove_bridge import BridgeError, StreamClock, check_host
 from rtexo_tools.telemetry import main as telemetry
 from test_operations import log_times, tolerant_config
+from ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -258,7 +258,7 @@ def recv_json(ws) -> dict:
 
 @pytest.mark.realtime
 def test_a_client_gets_every_published_sample_through_the_live_view():
-    endpoint = f"tcp/127.0.0.1:{random.randint(20000, 59999)}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     bridge = subprocess.Popen([sys.executable, "-m", "rtexo_tools.telemetry", "foxglove", "--port", "0", "--connect",
                                endpoint], cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE,

@@ -31,6 +31,7 @@ from rtexo.config import DEFAULT_CONFIG, ConfigError, config_from_dict, load_con
 from rtexo.fields import STATE_FIELDS
 from rtexo.cycle import Cycle
 from rtexo.supervisor import State
+from ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -427,7 +428,7 @@ def test_rtexo_check_refuses_k_c_zero_with_its_key_path(tmp_path):
 
 
 def _free() -> int:
-    return random.randint(20000, 59999)
+    return free_port()
 
 
 def _cli(main, argv, capsys) -> tuple[int, str]:
@@ -516,7 +517,7 @@ def test_entry_points_print_no_traceback(tmp_path, argv):
 
 def test_an_unwritable_record_path_is_a_usage_error():
     res = subprocess.run([PY, "-m", "rtexo", "run", "--record", "/proc/no/such/dir/c.mcap", "--no-telemetry",
-                          "--duration", "0.1", "--bus", f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"],
+                          "--duration", "0.1", "--bus", f"udp_loopback:239.74.163.2:{free_port()}"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "not properly shut down" not in res.stderr, res.stderr
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -26,11 +26,11 @@ ROBOT = "paper2dof"
 
 
 def channel() -> str:
-    return f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"
+    return f"udp_loopback:239.74.163.2:{free_port()}"
 
 
 def endpoint() -> str:
-    return f"tcp/127.0.0.1:{random.randint(20000, 59999)}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 class Service:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import random
 import signal
 import subprocess
 import sys
@@ -17,6 +16,7 @@ import pytest
 from rtexo.config import load_config
 from rtexo.supervisor import State
 from rtexo.recording import read_run
+from ports import free_port
 
 pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
 
@@ -25,7 +25,7 @@ PY = sys.executable
 
 
 def _channel() -> str:
-    return f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}"
+    return f"udp_loopback:239.74.163.2:{free_port()}"
 
 
 def _spawn(*args) -> subprocess.Popen:
@@ -34,7 +34,7 @@ def _spawn(*args) -> subprocess.Popen:
 
 
 def _zenoh() -> str:
-    return f"tcp/127.0.0.1:{random.randint(20000, 59999)}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 def _plant(channel: str, *extra) -> subprocess.Popen:

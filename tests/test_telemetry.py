@@ -3,7 +3,6 @@ network e-stop (the only command it accepts), and the loopback-only defaults."""
 from __future__ import annotations
 
 import json
-import random
 import signal
 import subprocess
 import sys
@@ -14,6 +13,7 @@ import pytest
 
 from rtexo import telemetry
 from rtexo.fields import STATE_FIELDS
+from ports import free_port
 
 pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
 
@@ -22,8 +22,8 @@ PY = sys.executable
 
 
 def _ports():
-    return (f"udp_loopback:239.74.163.2:{random.randint(20000, 59999)}",
-            f"tcp/127.0.0.1:{random.randint(20000, 59999)}", f"tcp/127.0.0.1:{random.randint(20000, 59999)}")
+    return (f"udp_loopback:239.74.163.2:{free_port()}",
+            f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}")
 
 
 def _start(channel, zc, zp, *ctrl_args):

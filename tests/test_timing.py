@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -20,6 +19,7 @@ import stalls
 from rtexo.fieldbus import cia301
 from rtexo.runtime import LoopStats, _summary
 from rtexo.stall_log import ENV
+from ports import free_port
 
 pytestmark = pytest.mark.realtime     # conftest: run once more after a failure during a host stall
 
@@ -44,9 +44,9 @@ def test_three_seconds_at_1khz(tmp_path):
     """3 s of the realtime loop against the plant, with a passive listener counting SYNCs, and the
     plant frozen for 50 ms in the middle. The loop's figures agree with the bus; every tolerance
     for the host is this run's own record of its stalls (the loops' stall log)."""
-    port = random.randint(20000, 59999)
+    port = free_port()
     channel = f"udp_loopback:239.74.163.2:{port}"
-    zen = lambda: f"tcp/127.0.0.1:{random.randint(20000, 59999)}"  # noqa: E731
+    zen = lambda: f"tcp/127.0.0.1:{free_port()}"  # noqa: E731
     stall_log = tmp_path / "stalls.txt"
     env = {**os.environ, ENV: str(stall_log)}
     plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--bus", channel, "--quiet", "--zenoh-listen", zen()],
@@ -127,7 +127,7 @@ def test_overruns_the_loop_causes_after_its_commands_are_counted_apart():
     from rtexo.cycle import Cycle
     from rtexo.runtime import ControllerLoop
     from rtexo.transport import Transport
-    port = random.randint(20000, 59999)
+    port = free_port()
     plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--bus", f"udp_loopback:239.74.163.2:{port}",
                               "--quiet", "--no-telemetry"], cwd=ROOT, stderr=subprocess.DEVNULL)
     import os

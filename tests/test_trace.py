@@ -3,7 +3,6 @@ is what `rtexo dbc` writes for the paper's configuration, and a raw trace `rtexo
 takes with python-can's own logger reads back with python-can and decodes with cantools."""
 from __future__ import annotations
 
-import random
 import subprocess
 import sys
 import time
@@ -11,6 +10,7 @@ from pathlib import Path
 
 import cantools
 import can
+from ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -25,7 +25,7 @@ def test_the_shipped_dbc_is_the_configured_mapping():
 
 
 def test_a_can_log_trace_reads_back_and_decodes_with_the_dbc(tmp_path):
-    port = random.randint(20000, 59999)
+    port = free_port()
     bus = f"udp_loopback:239.74.163.2:{port}"
     trace = tmp_path / "trace.log"
     plant = subprocess.Popen([PY, "-m", "sim_plant", "run", "--bus", bus, "--mode", "lockstep", "--quiet",
