@@ -10,10 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
-
 from rtexo import muscles as muscle_models
 from rtexo import libm
+from rtexo.butterworth import butter_sos
 from rtexo.gsf import sigma_s, sigma_s_array
 
 
@@ -47,11 +46,13 @@ class CausalSos:
 
 
 def design_highpass(cfg):
-    return signal.butter(cfg.highpass_order, cfg.highpass_hz, "highpass", fs=cfg.sample_rate, output="sos")
+    """scipy.signal.butter(highpass_order, highpass_hz, "highpass", fs=sample_rate, output="sos"),
+    bit for bit (rtexo/butterworth.py: the controller starts without importing scipy.signal)."""
+    return butter_sos(cfg.highpass_order, cfg.highpass_hz, "highpass", cfg.sample_rate)
 
 
 def design_lowpass(cfg):
-    return signal.butter(cfg.lowpass_order, cfg.lowpass_hz, "lowpass", fs=cfg.sample_rate, output="sos")
+    return butter_sos(cfg.lowpass_order, cfg.lowpass_hz, "lowpass", cfg.sample_rate)
 
 
 class EnvelopeFilter:
@@ -240,6 +241,8 @@ class EmgBlockPipeline:
     needs no sample-by-sample loop because the wearer's EMG does not depend on the arm."""
 
     def __init__(self, cfg, joint_names: tuple[str, ...]):
+        from scipy.signal import sosfilt     # here: the live controller needs no scipy.signal
+        self._sosfilt = sosfilt
         self.hp = design_highpass(cfg)
         self.lp = design_lowpass(cfg)
         self.zi_hp = [np.zeros((self.hp.shape[0], 2)) for _ in cfg.muscles]
@@ -253,9 +256,10 @@ class EmgBlockPipeline:
         """raw: (muscles, n) in mV -> tau_e per joint, each (n,)."""
         n = raw.shape[1]
         u = [np.zeros(n) for _ in self.joint_names]
+        sosfilt = self._sosfilt
         for j, model in enumerate(self.models):
-            y, self.zi_hp[j] = signal.sosfilt(self.hp, raw[j], zi=self.zi_hp[j])
-            env, self.zi_lp[j] = signal.sosfilt(self.lp, np.abs(y), zi=self.zi_lp[j])
+            y, self.zi_hp[j] = sosfilt(self.hp, raw[j], zi=self.zi_hp[j])
+            env, self.zi_lp[j] = sosfilt(self.lp, np.abs(y), zi=self.zi_lp[j])
             e = np.clip(env * self.inv_mvc[j], 0.0, 1.0)
             for joint in model.moment_arms:
                 u[self.joint_names.index(joint)] += model.torque(e, joint, exp=libm.exp)      # (4)-(11)

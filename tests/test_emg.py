@@ -167,6 +167,50 @@ def test_filter_designs_follow_the_config(cfg):
         assert abs(h[0]) == pytest.approx(1 / math.sqrt(2), rel=1e-6)
 
 
+@pytest.mark.parametrize("btype", ["lowpass", "highpass"])
+def test_butter_sos_is_scipys_butter_bit_for_bit(btype):
+    """rtexo/butterworth.py is the path scipy.signal.butter takes, so the controller's filters are
+    the ones the plant and the offline tools design with scipy: equal bytes, not merely close."""
+    from rtexo.butterworth import butter_sos
+    checked = 0
+    for fs in (500.0, 1000.0, 1024.0, 2000.0):
+        for frac in (0.0123, 0.05, 0.1, 0.2487, 0.4, 0.49):
+            for order in range(1, 9):
+                mine = butter_sos(order, frac * fs, btype, fs)
+                ref = signal.butter(order, frac * fs, btype, fs=fs, output="sos")
+                assert mine.shape == ref.shape and mine.dtype == ref.dtype, (order, frac * fs, fs)
+                assert mine.tobytes() == ref.tobytes(), (
+                    f"order {order}, {btype} at {frac * fs} Hz, fs {fs} Hz: max |diff| "
+                    f"{np.max(np.abs(mine - ref)):.3g}")
+                checked += 1
+    assert checked == 4 * 6 * 8
+
+
+@pytest.mark.parametrize("args, message", [
+    ((4, 20.0, "bandpass", 1000.0), "btype"),
+    ((0, 20.0, "lowpass", 1000.0), "order"),
+    ((2.5, 20.0, "lowpass", 1000.0), "order"),
+    ((4, 500.0, "lowpass", 1000.0), "Wn"),
+    ((4, 0.0, "highpass", 1000.0), "Wn"),
+])
+def test_butter_sos_rejects_what_scipy_rejects(args, message):
+    from rtexo.butterworth import butter_sos
+    with pytest.raises(ValueError, match=message):
+        butter_sos(*args)
+
+
+def test_controller_path_imports_no_scipy_signal():
+    """scipy.signal costs about 1 s of a controller's start-up; the live path designs its filters
+    with rtexo.butterworth (the offline block pipeline still uses scipy's sosfilt)."""
+    import subprocess
+    import sys
+    code = ("import sys, rtexo.service, rtexo.runtime, rtexo.master, rtexo.cli, rtexo.emg\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'sim_plant'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", f"expected no scipy.signal / sim_plant module, loaded: {out.stdout.strip()}"
+
+
 N_CAUSAL = 300
 
 
