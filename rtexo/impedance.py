@@ -8,7 +8,9 @@ elapsed time, not of one cycle.
 """
 from __future__ import annotations
 
-import numpy as np
+from rtexo.libm import expm
+
+_PREPARED_GAPS = 8                  # steps of up to 8 cycles find their matrices computed
 
 
 class ImpedanceFilter:
@@ -19,21 +21,23 @@ class ImpedanceFilter:
         self.dt = dt
         self._cache: dict[float, list] = {}
         self._coef = self._coefficients(dt)
+        for n in range(2, _PREPARED_GAPS + 1):   # the gaps after a stall, ready before the loop runs
+            self._coefficients(n * dt)
         self.qe = [0.0] * len(self.h)
         self.dqe = [0.0] * len(self.h)
 
     def _coefficients(self, period: float) -> list:
         coef = self._cache.get(period)
         if coef is None:
-            from scipy.linalg import expm       # here: `rtexo check` and --help need no scipy
             coef = []
             for h, d, k in zip(self.h, self.d, self.k):
-                # the augmented matrix exponential gives Ad and Bd of x' = A x + B tau in one call
-                M = np.zeros((3, 3))
-                M[0, 1] = 1.0
-                M[1, 0], M[1, 1], M[1, 2] = -k / h, -d / h, 1.0 / h
-                E = expm(M * period)
-                coef.append(tuple(float(v) for v in (E[0, 0], E[0, 1], E[0, 2], E[1, 0], E[1, 1], E[1, 2])))
+                # the augmented matrix exponential gives Ad and Bd of x' = A x + B tau in one
+                # call; rtexo.libm.expm, not scipy's, whose BLAS products differ between CPUs
+                M = [[0.0, period, 0.0],
+                     [-k / h * period, -d / h * period, 1.0 / h * period],
+                     [0.0, 0.0, 0.0]]
+                E = expm(M)
+                coef.append((E[0][0], E[0][1], E[0][2], E[1][0], E[1][1], E[1][2]))
             if len(self._cache) < 64:        # skipped-cycle gaps are few and small
                 self._cache[period] = coef
         return coef

@@ -49,3 +49,48 @@ cos = _lift(math.cos, "math.cos per element")
 tanh = _lift(math.tanh, "math.tanh per element")
 log1p = _lift(math.log1p, "math.log1p per element (arguments > -1)")
 arctanh = _lift(math.atanh, "math.atanh per element (arguments in (-1, 1))")
+
+
+_TAYLOR_TOL = math.ldexp(1.0, -60)
+
+
+def expm(a) -> list[list[float]]:
+    """The matrix exponential of a small square matrix, in Python floats: the same bits on every
+    CPU. scipy.linalg.expm multiplies through BLAS, and OpenBLAS picks its kernels by the CPU (its
+    AVX-512 dgemm sums in another order than its AVX2 one), so the impedance filter's ZOH
+    coefficients, and with them a whole closed-loop run, differed in the last bits between
+    machines (found on a machine with AVX-512: OPENBLAS_CORETYPE=SkylakeX gave other digests than
+    Haswell or Prescott). Scaling and squaring: A / 2^s with its infinity norm at most 1/2, the
+    Taylor series to the first term below 2^-60 of the norm's (at most 16 terms), in Horner form,
+    then s squarings; every product a correctly rounded math.fsum, in a fixed order. For the
+    matrices of rtexo.impedance at 1 kHz it is within about 1e-14 of the exact exponential entry
+    by entry, closer than scipy's Pade form (tests/test_impedance.py)."""
+    m = [[float(v) for v in row] for row in np.asarray(a, dtype=float).tolist()]
+    n = len(m)
+    if any(len(row) != n for row in m):
+        raise ValueError("expm needs a square matrix")
+    norm = max((math.fsum(abs(v) for v in row) for row in m), default=0.0)
+    if not math.isfinite(norm):
+        raise ValueError("expm of a matrix with a non-finite entry")
+    s = max(0, math.frexp(norm)[1] + 1) if norm > 0.5 else 0    # norm / 2^s <= 1/2
+    scale = math.ldexp(1.0, -s)
+    x = [[v * scale for v in row] for row in m]
+    eta = norm * scale
+    terms, bound = 1, eta                    # bound = eta^terms / terms!, the first term left out
+    while terms < 16 and bound > _TAYLOR_TOL:
+        terms += 1
+        bound *= eta / terms
+    cols = range(n)
+
+    def mul(p, q):
+        qt = list(zip(*q))
+        return [[math.fsum([u * v for u, v in zip(row, col)]) for col in qt] for row in p]
+
+    # Horner form of sum_{j<terms} X^j / j!:  I + X (I + X/2 (I + ... (I + X/(terms-1))))
+    result = [[float(i == j) for j in cols] for i in cols]
+    for j in range(terms - 1, 0, -1):
+        term = mul(x, result)
+        result = [[float(r == c) + term[r][c] / j for c in cols] for r in cols]
+    for _ in range(s):
+        result = mul(result, result)
+    return result

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from rtexo.impedance import ImpedanceFilter
+from rtexo.libm import expm
 
 
 def _advance(f, joint: int, tau: float, cycles: int = 1) -> None:
@@ -150,3 +151,69 @@ def test_a_step_over_skipped_cycles_is_the_elapsed_time_not_one_cycle(cfg):
     assert many.qe[J2] == pytest.approx(one.qe[J2], rel=1e-12) and many.dqe[J2] == pytest.approx(one.dqe[J2], rel=1e-12)
     _advance(stuck, J2, 4.0)            # the bug: one cycle's worth for 37 cycles of time
     assert abs(stuck.qe[J2] - one.qe[J2]) > 100 * abs(many.qe[J2] - one.qe[J2]) + 1e-6
+
+
+# --- the matrix exponential behind the ZOH matrices (rtexo.libm.expm) -------------------------
+
+def _augmented(h: float, d: float, k: float, period: float) -> np.ndarray:
+    return np.array([[0.0, 1.0, 0.0], [-k / h, -d / h, 1.0 / h], [0.0, 0.0, 0.0]]) * period
+
+
+def test_expm_of_known_matrices():
+    t = 0.7
+    rot = expm([[0.0, -t], [t, 0.0]])
+    assert rot[0][0] == pytest.approx(math.cos(t), rel=4e-16) and rot[1][0] == pytest.approx(math.sin(t), rel=4e-16)
+    assert expm([[0.0, 3.0], [0.0, 0.0]]) == [[1.0, 3.0], [0.0, 1.0]]          # nilpotent: I + N
+    big = expm([[-40.0, 0.0], [0.0, 2.5]])                                     # 7 squarings
+    assert big[0][0] == pytest.approx(math.exp(-40.0), rel=1e-13) and big[1][1] == pytest.approx(math.exp(2.5), rel=1e-14)
+    assert expm([[0.0]]) == [[1.0]]
+
+
+@pytest.mark.parametrize("bad", [[[1.0, 2.0]], [[1.0, math.nan], [0.0, 1.0]], [[math.inf]]])
+def test_expm_rejects_what_has_no_exponential(bad):
+    with pytest.raises(ValueError, match="expm"):
+        expm(bad)
+
+
+@given(st.floats(0.05, 10.0), st.floats(0.1, 200.0), st.floats(0.0, 2000.0), st.integers(1, 8))
+def test_expm_agrees_with_scipy_on_the_impedance_matrices(h, d, k, cycles):
+    from scipy.linalg import expm as scipy_expm
+    x = _augmented(h, d, k, cycles * 1e-3)
+    ours, theirs = np.array(expm(x)), scipy_expm(x)
+    np.testing.assert_allclose(ours, theirs, rtol=2e-12, atol=1e-15 * np.abs(theirs).max())
+
+
+def test_the_zoh_matrices_are_the_analytic_ones(cfg, imp):
+    """Ad and Bd of the paper's joint 2 against the closed form of an overdamped second-order
+    system (roots r1, r2 of h s^2 + d s + k): to 1e-14 entry by entry, where scipy's Pade form is
+    off by up to ~1e-12 on such matrices."""
+    h, d, k, dt = imp.H_E[J2], imp.D_E[J2], imp.K_E[J2], cfg.cycle.dt
+    disc = math.sqrt(d * d - 4 * h * k)
+    r1, r2 = (-d + disc) / (2 * h), (-d - disc) / (2 * h)
+    e1, e2 = math.exp(r1 * dt), math.exp(r2 * dt)
+    exact = {
+        "a00": (r1 * e2 - r2 * e1) / (r1 - r2), "a01": (e1 - e2) / (r1 - r2),
+        "a10": r1 * r2 * (e2 - e1) / (r1 - r2), "a11": (r1 * e1 - r2 * e2) / (r1 - r2),
+        "b0": (1 / k) * (1 - (r1 * e2 - r2 * e1) / (r1 - r2)), "b1": (e1 - e2) / (h * (r1 - r2)),
+    }
+    got = dict(zip(("a00", "a01", "b0", "a10", "a11", "b1"), _filter(cfg)._coef[J2]))
+    for name, value in exact.items():
+        assert got[name] == pytest.approx(value, rel=1e-12), name
+
+
+def test_the_zoh_matrices_do_not_depend_on_the_blas_kernels(tmp_path):
+    """OpenBLAS picks its dgemm by the CPU; the filter's coefficients (and so a run's bits) must
+    not follow it. Same bits under the AVX-512, AVX2 and SSE3 kernels (a machine without AVX-512
+    runs the SkylakeX request on a kernel it has, which the check then covers twice)."""
+    import subprocess
+    import sys
+    code = ("from rtexo.impedance import ImpedanceFilter as F; "
+            "f = F([2.0, 0.3], [25.0, 4.0], [10.0, 900.0], 1e-3); "
+            "print(repr([f._coefficients(n * 1e-3) for n in range(1, 12)]))")
+    outs = {}
+    for core in ("SkylakeX", "Haswell", "Prescott"):
+        env = {**__import__("os").environ, "OPENBLAS_CORETYPE": core}
+        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        outs[core] = run.stdout
+    assert outs["SkylakeX"] == outs["Haswell"] == outs["Prescott"]
