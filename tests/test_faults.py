@@ -235,8 +235,13 @@ def _scenario_once(tmp_path: Path, *, stall_expected: bool = False, duration: fl
     with plant_log.open("w") as fh:
         plant = subprocess.Popen([PY, *plant_args], cwd=ROOT, stdin=subprocess.DEVNULL, stdout=fh, stderr=fh)
     try:
-        # both at once: the master configures each device when its boot-up comes (the plant's
-        # power-on one, or the answer to its reset), whichever process starts first
+        # the controller starts once the plant listens. The master would configure each device
+        # whenever its boot-up comes (tests/test_alignment.py starts them the other way round),
+        # but the cases' faults are scheduled at plant time t = k dt, and the cycles count from
+        # the controller's start: a plant whose interpreter took 1.86 s to start on a busy host
+        # had the run begin at k = 1940, after a lead-off scheduled at 1.51 s
+        assert _wait_for(plant_log, "ready on", BOOT_TIMEOUT_S, plant), \
+            f"expected the plant ready within {BOOT_TIMEOUT_S:g} s; its log:\n{plant_log.read_text()}"
         with ctrl_log.open("w") as fh:
             ctrl = subprocess.Popen([PY, "-m", "rtexo", "run", "--bus", channel, "--duration", str(duration),
                                      "--record", str(rec_path), "--stats", str(tmp_path / "stats.json"),
@@ -830,6 +835,7 @@ def test_emg_fault_degrades_tau_e_then_recovers(emg_run, kind):
     previous_end = max((int(round((at + EMG_LENGTH_S) / DT)) for at in EMG_SCHEDULE.values() if at < EMG_SCHEDULE[kind]),
                        default=None)
     k, status, tau_e2 = run.k, run.col("emg_status1").astype(int), run.col("tau_e2")
+    assert run.run_k0 < onset, f"expected RUNNING to begin before the onset at cycle {onset}, it began at {run.run_k0}"
     quiet_from = 0 if previous_end is None else _first_event_from(run, "event", "EMG recovered", previous_end)
     assert quiet_from is not None, "the previous EMG fault never recovered"
     before = (k >= quiet_from) & (k < onset)
