@@ -28,27 +28,20 @@ def butter_sos(order: int, cutoff_hz: float, btype: str, fs: float) -> np.ndarra
     wn = np.asarray(cutoff_hz, dtype=np.float64) / (fs / 2)
     if not 0 < wn < 1:
         raise ValueError(f"digital filter critical frequencies must be 0 < Wn < fs/2 (fs={fs} -> fs/2={fs / 2})")
-    # analog prototype (buttap): the middle m is 0, so an odd order has an exactly real pole
-    z = np.asarray([], dtype=np.float64)
+    # analog prototype (buttap): no zeros, and the middle m is 0, so an odd order has an exactly
+    # real pole; scipy designs digital filters on the normalised rate fs = 2
     m = np.arange(-order + 1, order, 2, dtype=np.float64)
     p = -np.exp(1j * np.pi * m / (2 * order))
-    k = 1.0
-    fs = 2.0
-    warped = float(2 * fs * np.tan(np.pi * wn / fs))
-    degree = p.shape[0] - z.shape[0]
+    fs_norm = 2.0
+    warped = float(2 * fs_norm * np.tan(np.pi * wn / fs_norm))
     if btype == "lowpass":                      # lp2lp_zpk
-        z, p, k = warped * z, warped * p, k * warped ** degree
-    else:                                       # lp2hp_zpk
-        z_hp, p_hp = warped / z, warped / p
-        z = np.concatenate((z_hp, np.zeros(degree)))
-        k = k * np.real(np.prod(-np.asarray([], dtype=np.float64)) / np.prod(-p))
-        p = p_hp
+        z, p, k = np.zeros(0), warped * p, warped ** order
+    else:                                       # lp2hp_zpk: the zeros at infinity move to 0
+        z, p, k = np.zeros(order), warped / p, np.real(1.0 / np.prod(-p))
     # bilinear_zpk
-    degree = p.shape[0] - z.shape[0]
-    fs2 = 2.0 * fs
-    z_z = (fs2 + z) / (fs2 - z)
+    fs2 = 2.0 * fs_norm
+    z_z = np.concatenate(((fs2 + z) / (fs2 - z), -np.ones(order - z.shape[0])))
     p_z = (fs2 + p) / (fs2 - p)
-    z_z = np.concatenate((z_z, -np.ones(degree)))
     k_z = k * np.real(np.prod(fs2 - z) / np.prod(fs2 - p))
     return _zpk2sos_nearest(z_z, p_z, k_z)
 

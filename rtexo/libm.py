@@ -65,7 +65,7 @@ def expm(a) -> list[list[float]]:
     then s squarings; every product a correctly rounded math.fsum, in a fixed order. For the
     matrices of rtexo.impedance at 1 kHz it is within about 1e-14 of the exact exponential entry
     by entry, closer than scipy's Pade form (tests/test_impedance.py)."""
-    m = [[float(v) for v in row] for row in np.asarray(a, dtype=float).tolist()]
+    m = np.asarray(a, dtype=float).tolist()
     n = len(m)
     if any(len(row) != n for row in m):
         raise ValueError("expm needs a square matrix")

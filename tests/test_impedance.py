@@ -3,6 +3,9 @@ its exact zero-order-hold discretisation, and the tuning criteria (16)-(18)."""
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -185,8 +188,8 @@ def test_expm_agrees_with_scipy_on_the_impedance_matrices(h, d, k, cycles):
 
 def test_the_zoh_matrices_are_the_analytic_ones(cfg, imp):
     """Ad and Bd of the paper's joint 2 against the closed form of an overdamped second-order
-    system (roots r1, r2 of h s^2 + d s + k): to 1e-14 entry by entry, where scipy's Pade form is
-    off by up to ~1e-12 on such matrices."""
+    system (roots r1, r2 of h s^2 + d s + k), entry by entry to 1e-12 relative (rtexo.libm.expm
+    is within ~1e-14 of the exact exponential on such matrices, scipy's Pade form ~1e-12)."""
     h, d, k, dt = imp.H_E[J2], imp.D_E[J2], imp.K_E[J2], cfg.cycle.dt
     disc = math.sqrt(d * d - 4 * h * k)
     r1, r2 = (-d + disc) / (2 * h), (-d - disc) / (2 * h)
@@ -201,18 +204,16 @@ def test_the_zoh_matrices_are_the_analytic_ones(cfg, imp):
         assert got[name] == pytest.approx(value, rel=1e-12), name
 
 
-def test_the_zoh_matrices_do_not_depend_on_the_blas_kernels(tmp_path):
+def test_the_zoh_matrices_do_not_depend_on_the_blas_kernels():
     """OpenBLAS picks its dgemm by the CPU; the filter's coefficients (and so a run's bits) must
     not follow it. Same bits under the AVX-512, AVX2 and SSE3 kernels (a machine without AVX-512
     runs the SkylakeX request on a kernel it has, which the check then covers twice)."""
-    import subprocess
-    import sys
     code = ("from rtexo.impedance import ImpedanceFilter as F; "
             "f = F([2.0, 0.3], [25.0, 4.0], [10.0, 900.0], 1e-3); "
             "print(repr([f._coefficients(n * 1e-3) for n in range(1, 12)]))")
     outs = {}
     for core in ("SkylakeX", "Haswell", "Prescott"):
-        env = {**__import__("os").environ, "OPENBLAS_CORETYPE": core}
+        env = {**os.environ, "OPENBLAS_CORETYPE": core}
         run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
         assert run.returncode == 0, run.stderr
         outs[core] = run.stdout
