@@ -95,20 +95,46 @@ def pdo_maps(pdos, node_id: int, transmit: bool, od) -> tuple[PdoMap, ...]:
 
 
 class Tpdo:
-    """One configured TPDO on the hot path: decode into ``values``, freshness by cycle."""
+    """One configured TPDO on the hot path: decode into ``values``, freshness by cycle.
 
-    __slots__ = ("cob_id", "codec", "keys", "every", "phase", "rx_k", "name", "data")
+    When it is due: a TPDO of transmission type n > 1 goes out on every n-th SYNC the device
+    receives (CiA 301 7.5.2.35), the first on the SYNC whose counter is the SYNC start value
+    (``start_counter``; 0: the first SYNC in Operational). The device counts SYNCs, not cycles:
+    the cycles the loop skipped (no SYNC went out for them) move its phase on by as many, and a
+    TPDO that arrives in cycle k says its phase is k mod n (so a SYNC lost on the bus costs one
+    wait at most). Without this model, after the first skipped cycle every n-th cycle would wait
+    the whole collect window for a frame not due until later."""
 
-    def __init__(self, cob_id: int, codec, every: int, phase: int, name: str):
+    __slots__ = ("cob_id", "codec", "keys", "every", "phase", "start_counter", "started", "rx_k", "name", "data")
+
+    def __init__(self, cob_id: int, codec, every: int, start_counter: int, name: str):
         self.cob_id, self.codec = cob_id, codec
         self.keys = tuple((e.index, e.subindex) for e in codec.entries)
-        self.every, self.phase = every, phase
+        self.every = every
+        self.start_counter = start_counter
+        self.started = every == 1           # the device has sent it on its first SYNC
+        self.phase = 0                      # it goes out in the cycles k with k % every == phase
         self.rx_k: int | None = None        # the cycle it was last received in
         self.name = name
         self.data: tuple | None = None      # its values as last accepted
 
     def due(self, k: int) -> bool:
-        return self.every == 1 or k % self.every == self.phase
+        return self.every == 1 or (self.started and k % self.every == self.phase)
+
+    def on_sync(self, k: int, counter: int, skipped: int) -> None:
+        """SYNC(k) with this counter went out, ``skipped`` cycles after the previous one's."""
+        if self.started:
+            if skipped:
+                self.phase = (self.phase + skipped) % self.every
+        elif not self.start_counter or counter == self.start_counter:
+            self.started = True
+            self.phase = k % self.every
+
+    def received(self, k: int) -> None:
+        """It came in cycle k: the device's phase, whatever the model said."""
+        if self.every > 1:
+            self.started = True
+            self.phase = k % self.every
 
 
 class CanopenInterface:
@@ -130,6 +156,8 @@ class CanopenInterface:
         self.frames_bad = self.frames_late = self.emcy_count = 0
         self.late_k: int | None = None      # the last cycle whose due TPDO came after it closed
         self._k = 0                         # the cycle frames belong to (the last SYNC sent)
+        self._sync_k: int | None = None     # the cycle of the last SYNC sent
+        self._sparse: tuple[Tpdo, ...] = ()  # the TPDOs sent on every n-th SYNC, n > 1
         self._open = False                  # between SYNC(k) and the end of cycle k
         self.booted = False                 # the master configured and started it
         self.on_fault = None
@@ -167,10 +195,12 @@ class CanopenInterface:
     def configured(self, report) -> None:
         """The boot report of this device: the codecs of the mapping the master configured."""
         self.tpdos = [Tpdo(p.pdo.cob_id, p.codec, p.pdo.transmission_type,
-                           (p.pdo.sync_start - 1) % p.pdo.transmission_type if p.pdo.sync_start else 0,
-                           f"TPDO{p.number}") for p in report.tpdos]
+                           p.pdo.sync_start if self.sync_overflow else 0, f"TPDO{p.number}")
+                      for p in report.tpdos]
         self.rpdos = [(p.pdo.cob_id, p.codec) for p in report.rpdos]
         self._every_sync = tuple(t for t in self.tpdos if t.every == 1)
+        self._sparse = tuple(t for t in self.tpdos if t.every > 1)
+        self._sync_k = None
         if not self._every_sync:
             from rtexo.fieldbus.od import FieldbusConfigError
             raise FieldbusConfigError(f"{self.label} (node {self.node_id}): no TPDO is sent on every SYNC")
@@ -200,6 +230,8 @@ class CanopenInterface:
                 self.frames_late += 1       # after its cycle closed: never replaces fresh data
                 if t.rx_k != self._k and t.due(self._k):
                     self.late_k = self._k   # the answer the cycle missed came, late
+                if t.every > 1:
+                    t.received(self._k)     # it answered SYNC(k) all the same
                 return
             if t.rx_k == self._k:
                 return                      # a duplicate within the cycle: the first one stands
@@ -208,6 +240,8 @@ class CanopenInterface:
                 return
             t.data = decoded
             t.rx_k = self._k
+            if t.every > 1:
+                t.received(self._k)
         return on_tpdo
 
     def locate(self, key: tuple[int, int]):
@@ -261,6 +295,13 @@ class CanopenInterface:
         """SYNC(k) went out: TPDOs from now on belong to cycle k."""
         self._k = k
         self._open = True
+        if self._sparse:
+            last, self._sync_k = self._sync_k, k
+            skipped = 0 if last is None or k <= last else k - last - 1
+            n = self.sync_overflow
+            counter = k % n + 1 if n else 0
+            for t in self._sparse:
+                t.on_sync(k, counter, skipped)
 
     def complete(self, k: int) -> bool:
         for t in self.tpdos:
