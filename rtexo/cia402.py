@@ -73,31 +73,35 @@ def state_from_statusword(sw: int) -> DriveState:
     return DriveState.NOT_READY_TO_SWITCH_ON
 
 
+# the states as module constants: an IntEnum member looked up on its class costs ~0.1 us in
+# CPython 3.11, several times a cycle per drive on the hot paths
+_NOT_READY, _DISABLED, _READY, _SWITCHED_ON, _ENABLED, _QUICK_STOP, _REACTION, _FAULT = DriveState
+
+
 def next_state(state: DriveState, controlword: int) -> DriveState:
     """The device-control state machine's transitions driven by the controlword (CiA 402 fig. 5).
     Fault transitions (errors) are the drive's own and not handled here; fault reset is."""
-    S = DriveState
-    if state == S.FAULT:
-        return S.SWITCH_ON_DISABLED if controlword & CW_FAULT_RESET else state
-    if state in (S.FAULT_REACTION_ACTIVE, S.NOT_READY_TO_SWITCH_ON):
+    if state == _FAULT:
+        return _DISABLED if controlword & CW_FAULT_RESET else state
+    if state == _REACTION or state == _NOT_READY:
         return state
     if not controlword & 0x0002:                       # disable voltage
-        return S.SWITCH_ON_DISABLED
+        return _DISABLED
     if not controlword & 0x0004:                       # quick stop (bit 2 low)
-        if state == S.OPERATION_ENABLED:
-            return S.QUICK_STOP_ACTIVE
-        return S.SWITCH_ON_DISABLED if state != S.QUICK_STOP_ACTIVE else state
+        if state == _ENABLED:
+            return _QUICK_STOP
+        return _DISABLED if state != _QUICK_STOP else state
     low = controlword & 0x000F
-    if state == S.QUICK_STOP_ACTIVE:
+    if state == _QUICK_STOP:
         return state                                   # completes to SWITCH_ON_DISABLED by itself
     if low == 0x0006:                                  # shutdown
-        return S.READY_TO_SWITCH_ON
+        return _READY
     if low == 0x0007:                                  # switch on / disable operation
-        return S.SWITCHED_ON if state in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON, S.OPERATION_ENABLED) else state
+        return _SWITCHED_ON if state == _READY or state == _SWITCHED_ON or state == _ENABLED else state
     if low == 0x000F:                                  # enable operation (from switched on)
-        if state == S.SWITCHED_ON or state == S.OPERATION_ENABLED:
-            return S.OPERATION_ENABLED
-        if state == S.READY_TO_SWITCH_ON:
-            return S.SWITCHED_ON
+        if state == _SWITCHED_ON or state == _ENABLED:
+            return _ENABLED
+        if state == _READY:
+            return _SWITCHED_ON
         return state
     return state

@@ -85,6 +85,12 @@ def od_key(index: int, subindex: int) -> int:
     return index << 8 | subindex
 
 
+# NMT states as module constants: an IntEnum member looked up on its class costs ~0.1 us in
+# CPython 3.11, several times a frame on the hot paths
+_INITIALISING, _STOPPED = NmtState.INITIALISING, NmtState.STOPPED
+_OPERATIONAL, _PRE_OPERATIONAL = NmtState.OPERATIONAL, NmtState.PRE_OPERATIONAL
+
+
 class _Tpdo:
     __slots__ = ("number", "cob_id", "valid", "trans_type", "inhibit_us", "event_us", "sync_start",
                  "codec", "getters", "last", "countdown", "allowed_at", "event_at")
@@ -161,7 +167,7 @@ class CanopenDevice:
         self._readers: dict[int, Callable[[], object]] = {}
         self._writers: dict[int, Callable[[object], None]] = {}
         self._readers[od_key(ERROR_REGISTER, 0)] = self._error_register
-        self.nmt_state = NmtState.INITIALISING
+        self.nmt_state = _INITIALISING
         self.now_us = 0                      # the device's time: the sum of advance() steps
         self.cycle: int | None = None        # absolute cycle of the last SYNC (module docstring)
         self.network_time_us: int | None = None   # the last TIME received, us since 1984-01-01
@@ -172,7 +178,12 @@ class CanopenDevice:
         self._tpdos = [_Tpdo(n) for n in range(1, PDO_COUNT + 1)]
         self._rpdos = [_Rpdo(n) for n in range(1, PDO_COUNT + 1)]
         self._rpdo_by_cob: dict[int, _Rpdo] = {}
+        self._sync_rpdos: tuple[_Rpdo, ...] = ()      # valid, synchronous (applied at SYNC)
+        self._sync_tpdos: tuple[_Tpdo, ...] = ()      # valid, synchronous (sent on SYNC)
+        self._event_tpdos: tuple[_Tpdo, ...] = ()     # valid, event-driven (254, 255)
         self._consumers: dict[int, _Consumer] = {}
+        # bumped whenever the identifiers the device consumes may change (consumes())
+        self.routing_version = 0
         self._sdo_reset()
         self._comm_init()
         self._hb_restart()
@@ -267,7 +278,7 @@ class CanopenDevice:
             raise SdoAbort(c3.SDO_ABORT_READ_ONLY)
         value = self._decode(key, var, data)
         if RPDO_COMM <= index < TPDO_MAP + 0x200:
-            if self.nmt_state != NmtState.PRE_OPERATIONAL:
+            if self.nmt_state != _PRE_OPERATIONAL:
                 raise SdoAbort(c3.SDO_ABORT_DEVICE_STATE)
             self._check_pdo_write(index, subindex, value)
         elif index < 0x2000:
@@ -384,7 +395,24 @@ class CanopenDevice:
             raise SdoAbort(c3.SDO_ABORT_PDO_LENGTH)
 
     # -- runtime state built from the communication objects -------------------------------------
+    @property
+    def sync_cob(self) -> int:
+        """The identifier of the SYNC this device consumes (0x1005)."""
+        return self._sync_cob
+
+    def consumes(self, cob_id: int) -> bool:
+        """Whether a frame with this identifier can do anything in the device (NMT, its SDO
+        server, SYNC, TIME, its RPDOs, a heartbeat it monitors); the answer holds until
+        ``routing_version`` changes."""
+        if self.nmt_state == _INITIALISING:
+            return False
+        return (cob_id == c3.NMT_ID or cob_id == c3.sdo_rx_id(self.node_id) or cob_id == self._sync_cob
+                or cob_id == self._time_cob or cob_id in self._rpdo_by_cob
+                or (c3.HEARTBEAT_BASE < cob_id <= c3.HEARTBEAT_BASE + c3.NODE_ID_MAX
+                    and cob_id - c3.HEARTBEAT_BASE in self._consumers))
+
     def _comm_init(self) -> None:
+        self.routing_version += 1
         v = self._values    # an optional object the EDS lacks: the service as CiA 301 predefines it
         self._sync_cob = v.get(od_key(SYNC_COB, 0), c3.SYNC_ID) & c3.COB_ID_MASK
         time_cob = v.get(od_key(TIME_COB, 0), 0)
@@ -400,6 +428,7 @@ class CanopenDevice:
         self._hb_due = self.now_us + self._hb_period_us
 
     def _consumers_init(self) -> None:
+        self.routing_version += 1
         old = self._consumers
         self._consumers = {}
         if HB_CONSUMER not in self._indices:
@@ -436,6 +465,7 @@ class CanopenDevice:
         comm, n = TPDO_COMM + t.number - 1, t.number - 1
         if od_key(comm, 1) not in v or od_key(TPDO_MAP + n, 0) not in v:
             t.valid = False                       # the EDS has fewer TPDOs
+            self._tpdos_changed()
             return
         cob = v[od_key(comm, 1)]
         t.cob_id = cob & c3.COB_ID_MASK
@@ -448,13 +478,14 @@ class CanopenDevice:
         t.getters = tuple(self._readers.get(k) or partial(v.__getitem__, k)
                           for k in (od_key(e.index, e.subindex) for e in (t.codec.entries if t.codec else ())))
         t.last, t.countdown, t.allowed_at, t.event_at = None, None, 0, 0
+        self._tpdos_changed()
 
     def _rpdo_init(self, r: _Rpdo) -> None:
         v = self._values
         comm, n = RPDO_COMM + r.number - 1, r.number - 1
         if od_key(comm, 1) not in v or od_key(RPDO_MAP + n, 0) not in v:
             r.valid = False                       # the EDS has fewer RPDOs
-            self._rpdo_by_cob = {p.cob_id: p for p in self._rpdos if p.valid}
+            self._rpdos_changed()
             return
         cob = v[od_key(comm, 1)]
         r.cob_id = cob & c3.COB_ID_MASK
@@ -464,7 +495,16 @@ class CanopenDevice:
         r.targets = tuple((od_key(e.index, e.subindex), self._vars[od_key(e.index, e.subindex)])
                           for e in (r.codec.entries if r.codec else ()))
         r.pending = None
+        self._rpdos_changed()
+
+    def _rpdos_changed(self) -> None:
         self._rpdo_by_cob = {p.cob_id: p for p in self._rpdos if p.valid}
+        self._sync_rpdos = tuple(p for p in self._rpdos if p.valid and p.trans_type <= c3.TT_SYNC_MAX)
+        self.routing_version += 1
+
+    def _tpdos_changed(self) -> None:
+        self._sync_tpdos = tuple(t for t in self._tpdos if t.valid and t.trans_type <= c3.TT_SYNC_MAX)
+        self._event_tpdos = tuple(t for t in self._tpdos if t.valid and t.trans_type >= c3.TT_EVENT_MANUFACTURER)
 
     # -- NMT --------------------------------------------------------------------------------------
     def power_on(self) -> list[Frame]:
@@ -474,7 +514,7 @@ class CanopenDevice:
         return self._drain()
 
     def _reset(self, application: bool) -> None:
-        self._set_state(NmtState.INITIALISING)   # the hooks see the device as it was
+        self._set_state(_INITIALISING)   # the hooks see the device as it was
         if application:
             self._values.update(self._power_on)
             self._errors.clear()
@@ -492,20 +532,22 @@ class CanopenDevice:
             self._tpdo_init(t)
         for r in self._rpdos:
             self._rpdo_init(r)
-        self._out.append((c3.heartbeat_id(self.node_id), c3.encode_heartbeat(NmtState.INITIALISING)))
-        self._set_state(NmtState.PRE_OPERATIONAL)
+        self._out.append((c3.heartbeat_id(self.node_id), c3.encode_heartbeat(_INITIALISING)))
+        self._set_state(_PRE_OPERATIONAL)
 
     def _set_state(self, state: NmtState) -> None:
         if state == self.nmt_state:
             return
+        if state == _INITIALISING or self.nmt_state == _INITIALISING:
+            self.routing_version += 1
         self.nmt_state = state
-        if state == NmtState.OPERATIONAL:
+        if state == _OPERATIONAL:
             for t in self._tpdos:
                 t.last, t.countdown, t.allowed_at, t.event_at = None, None, 0, 0
         else:
             for r in self._rpdos:
                 r.pending = None
-        if state == NmtState.STOPPED:
+        if state == _STOPPED:
             self._sdo_reset()
         self.on_state_change(state)
 
@@ -515,11 +557,11 @@ class CanopenDevice:
             return
         command = decoded[0]
         if command == c3.NMT_START:
-            self._set_state(NmtState.OPERATIONAL)
+            self._set_state(_OPERATIONAL)
         elif command == c3.NMT_STOP:
-            self._set_state(NmtState.STOPPED)
+            self._set_state(_STOPPED)
         elif command == c3.NMT_ENTER_PRE_OPERATIONAL:
-            self._set_state(NmtState.PRE_OPERATIONAL)
+            self._set_state(_PRE_OPERATIONAL)
         elif command == c3.NMT_RESET_NODE:
             self._reset(application=True)
         elif command == c3.NMT_RESET_COMMUNICATION:
@@ -529,19 +571,19 @@ class CanopenDevice:
     def on_frame(self, cob_id: int, data: bytes) -> list[Frame]:
         """One received CAN frame -> the frames to send (all services but the clock's)."""
         state = self.nmt_state
-        if state == NmtState.INITIALISING:
+        if state == _INITIALISING:
             return []                               # not powered on
         if cob_id == self._sync_cob:
             counter = c3.decode_sync(data)
             return self.on_sync(counter) if counter is not None else self._drain()
         r = self._rpdo_by_cob.get(cob_id)
         if r is not None:
-            if state == NmtState.OPERATIONAL:
+            if state == _OPERATIONAL:
                 self._on_rpdo(r, data)
         elif cob_id == c3.NMT_ID:
             self._on_nmt(data)
         elif cob_id == c3.sdo_rx_id(self.node_id):
-            if state != NmtState.STOPPED:
+            if state != _STOPPED:
                 self._on_sdo(data)
         elif cob_id == self._time_cob:
             self._on_time(data)
@@ -592,7 +634,7 @@ class CanopenDevice:
     def on_sync(self, counter: int | None = 0) -> list[Frame]:
         """SYNC (counter 1..240, or 0/None without): cycle bookkeeping; in Operational, apply the
         synchronous RPDOs received since the last SYNC, then transmit the synchronous TPDOs."""
-        if self.nmt_state == NmtState.INITIALISING:
+        if self.nmt_state == _INITIALISING:
             return []
         counter = counter or 0
         if self._next_cycle is not None:
@@ -601,17 +643,15 @@ class CanopenDevice:
             n = self._sync_overflow
             self.cycle += (counter - self._last_counter) % n if n and counter and self._last_counter else 1
         self._last_counter = counter
-        if self.nmt_state != NmtState.OPERATIONAL:
+        if self.nmt_state != _OPERATIONAL:
             return self._drain()
-        for r in self._rpdos:
+        for r in self._sync_rpdos:
             if r.pending is not None:
                 values, r.pending = r.pending, None
                 self._apply_rpdo(r, values)
         start = self._sync_overflow and counter
         out = self._out
-        for t in self._tpdos:
-            if not t.valid or t.trans_type > c3.TT_SYNC_MAX:
-                continue
+        for t in self._sync_tpdos:
             if t.trans_type == c3.TT_SYNC_ACYCLIC:
                 data = t.sample()
                 if data != t.last:
@@ -633,7 +673,7 @@ class CanopenDevice:
         """``seconds`` of device time passed: heartbeat consumer timeouts, the subclass's own
         loop (``on_advance``), heartbeat producer, event-driven TPDOs -> the frames to send."""
         now = self.now_us = self.now_us + round(seconds * 1e6)
-        if self.nmt_state == NmtState.INITIALISING:
+        if self.nmt_state == _INITIALISING:
             return []
         for node, c in self._consumers.items():
             if c.last_us is not None and not c.lost and now - c.last_us > c.timeout_us:
@@ -645,9 +685,9 @@ class CanopenDevice:
             self._hb_due += self._hb_period_us
             if self._hb_due <= now:                 # a long step: no burst to catch up
                 self._hb_due = now + self._hb_period_us
-        if self.nmt_state == NmtState.OPERATIONAL:
-            for t in self._tpdos:
-                if t.valid and t.trans_type >= c3.TT_EVENT_MANUFACTURER and now >= t.allowed_at:
+        if self.nmt_state == _OPERATIONAL:
+            for t in self._event_tpdos:
+                if now >= t.allowed_at:
                     data = t.sample()
                     if data != t.last or (t.event_us and now >= t.event_at):
                         t.last = data
@@ -696,7 +736,7 @@ class CanopenDevice:
         self._send_emcy(c3.EMCY_NO_ERROR, b"")
 
     def _send_emcy(self, code: int, manufacturer: bytes) -> None:
-        if self._emcy_cob >= 0 and self.nmt_state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
+        if self._emcy_cob >= 0 and self.nmt_state in (_PRE_OPERATIONAL, _OPERATIONAL):
             self._out.append((self._emcy_cob, c3.encode_emcy(code, self._error_register(), manufacturer)))
 
     # -- hooks for behaviour subclasses ---------------------------------------------------------------

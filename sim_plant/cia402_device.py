@@ -59,8 +59,12 @@ _I32 = (-(1 << 31), (1 << 31) - 1)
 _TWO_PI = 2.0 * math.pi
 
 S = DriveState
-_REACTING = (S.QUICK_STOP_ACTIVE, S.FAULT_REACTION_ACTIVE)
-_ENABLED = (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE)
+# states as module constants (an IntEnum member looked up on its class costs ~0.1 us in CPython 3.11)
+_REACTION, _FAULT, _QUICK_STOP = S.FAULT_REACTION_ACTIVE, S.FAULT, S.QUICK_STOP_ACTIVE
+_OPERATION_ENABLED, _SWITCH_ON_DISABLED = S.OPERATION_ENABLED, S.SWITCH_ON_DISABLED
+_NMT_INITIALISING, _NMT_OPERATIONAL, _NMT_STOPPED = NmtState.INITIALISING, NmtState.OPERATIONAL, NmtState.STOPPED
+_REACTING = (_QUICK_STOP, _REACTION)
+_ENABLED = (_OPERATION_ENABLED, _QUICK_STOP)
 
 
 @dataclass(frozen=True)
@@ -90,8 +94,9 @@ class Cia402Drive(CanopenDevice):
         self._scaling_keys = tuple(od_key(i, s) for i, s in (
             (RATED_TORQUE, 0), (GEAR_RATIO, 1), (GEAR_RATIO, 2), (ENCODER_RESOLUTION, 1), (ENCODER_RESOLUTION, 2)))
         self._k_max_torque = od_key(MAX_TORQUE, 0)
-        self._scaling_raw: tuple | None = None
-        self._scaling_val = (1.0, 0.0, 0.0)
+        self._scaling_val: tuple[float, float, float] | None = None    # worked out when None
+        for key in self._scaling_keys:
+            self.add_writer(key >> 8, key & 0xFF, self._rescale)
         self.add_reader(STATUSWORD, 0, lambda: cia402.statusword(self.state))
         self.add_reader(MODES_DISPLAY, 0, lambda: self._values[self._k_mode])
         self.add_reader(POSITION_ACTUAL, 0, self._position_actual)
@@ -115,7 +120,7 @@ class Cia402Drive(CanopenDevice):
     def applied_torque(self) -> float:
         """Joint torque (Nm) the drive applies over the next interval: |.| <= T_i and 0x6072."""
         s = self.state
-        if s == S.OPERATION_ENABLED:
+        if s == _OPERATION_ENABLED:
             if self._values[self._k_mode] != cia402.MODE_CYCLIC_SYNC_TORQUE:
                 return 0.0
             tau = self._values[self._k_target] * self._nm_per_mille()
@@ -130,7 +135,7 @@ class Cia402Drive(CanopenDevice):
     @property
     def braked(self) -> bool:
         """The brake holds the joint: the drive produces no torque."""
-        if self.state == S.OPERATION_ENABLED:
+        if self.state == _OPERATION_ENABLED:
             return self._values[self._k_mode] != cia402.MODE_CYCLIC_SYNC_TORQUE
         return self.state not in _REACTING
 
@@ -147,34 +152,36 @@ class Cia402Drive(CanopenDevice):
         """A detected error (the drive's monitoring or the plant's fault schedule): EMCY, 0x603F,
         then the fault reaction if the drive is producing torque, else Fault at once."""
         s = self.state
-        if s in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+        if s in (_FAULT, _REACTION):
             return
         self.emcy(code, register_bits)
         self._store(ERROR_CODE, 0, code)
         if s in _ENABLED:
             # a fault during a quick stop goes on with that stop: the time without the brake
             # stays within quick_stop_max_s
-            if s != S.QUICK_STOP_ACTIVE:
+            if s != _QUICK_STOP:
                 self._reaction_start_us = self.now_us
-            self.state = S.FAULT_REACTION_ACTIVE
+            self.state = _REACTION
             self._check_reaction_end()
         else:
-            self.state = S.FAULT
+            self.state = _FAULT
 
     # -- scaling (0x6076, 0x608F, 0x6091) ------------------------------------------------------------
     def _scaling(self) -> tuple[float, float, float]:
         """(gear ratio, joint Nm per 1 per mille of the rated torque, increments per joint rad)
-        from the objects as they are now; worked out again only when one of them changed (they
-        are read several times a cycle, and written only by SDO in pre-operational)."""
-        v = self._values
-        k0, k1, k2, k3, k4 = self._scaling_keys
-        raw = (v[k0], v[k1], v[k2], v[k3], v[k4])
-        if raw != self._scaling_raw:
-            rated, g1, g2, e1, e2 = raw
+        from the objects; worked out again after one of them was written (they are read several
+        times a cycle, and written only by SDO in pre-operational, or reset)."""
+        val = self._scaling_val
+        if val is None:
+            v = self._values
+            rated, g1, g2, e1, e2 = (v[k] for k in self._scaling_keys)
             gear = g1 / g2
-            self._scaling_raw = raw
-            self._scaling_val = (gear, rated * gear * 1e-6, e1 / e2 * gear / _TWO_PI)
-        return self._scaling_val
+            val = self._scaling_val = (gear, rated * gear * 1e-6, e1 / e2 * gear / _TWO_PI)
+        return val
+
+    def _rescale(self, value) -> None:
+        """A scaling object is written (the writer runs before the value is stored)."""
+        self._scaling_val = None
 
     def _gear(self) -> float:
         return self._scaling()[0]
@@ -204,9 +211,9 @@ class Cia402Drive(CanopenDevice):
     def _on_controlword(self, cw: int) -> None:
         previous, self._controlword = self._controlword, cw
         s = self.state
-        if s == S.FAULT:
+        if s == _FAULT:
             if cw & cia402.CW_FAULT_RESET and not previous & cia402.CW_FAULT_RESET:
-                self.state = S.SWITCH_ON_DISABLED
+                self.state = _SWITCH_ON_DISABLED
                 self._store(ERROR_CODE, 0, 0)
                 self.clear_error()
             return
@@ -215,13 +222,13 @@ class Cia402Drive(CanopenDevice):
             self._enter(new)
 
     def _enter(self, new: DriveState) -> None:
-        if new == S.QUICK_STOP_ACTIVE and self.get(QUICK_STOP_OPTION) == 0:
-            new = S.SWITCH_ON_DISABLED              # disable drive function: no deceleration
+        if new == _QUICK_STOP and self.get(QUICK_STOP_OPTION) == 0:
+            new = _SWITCH_ON_DISABLED              # disable drive function: no deceleration
         self.state = new
-        if new == S.QUICK_STOP_ACTIVE:
+        if new == _QUICK_STOP:
             self._reaction_start_us = self.now_us
             self._check_reaction_end()
-        elif new == S.OPERATION_ENABLED:
+        elif new == _OPERATION_ENABLED:
             self._last_command_us = self.now_us
 
     def _check_reaction_end(self) -> None:
@@ -232,7 +239,7 @@ class Cia402Drive(CanopenDevice):
         dq = self._dq
         if (not math.isfinite(dq) or abs(dq) < self.limits.standstill_velocity
                 or self.now_us - self._reaction_start_us >= self._stop_us):
-            self.state = S.FAULT if s == S.FAULT_REACTION_ACTIVE else S.SWITCH_ON_DISABLED
+            self.state = _FAULT if s == _REACTION else _SWITCH_ON_DISABLED
 
     def _abort_connection(self, code: int) -> None:
         """A communication loss while enabled: the reaction 0x6007 selects (CiA 402)."""
@@ -243,13 +250,14 @@ class Cia402Drive(CanopenDevice):
         if not self.error_active(code):
             self.emcy(code)
         if option == 2:
-            self._enter(S.SWITCH_ON_DISABLED)
-        elif option == 3 and self.state == S.OPERATION_ENABLED:
-            self._enter(S.QUICK_STOP_ACTIVE)
+            self._enter(_SWITCH_ON_DISABLED)
+        elif option == 3 and self.state == _OPERATION_ENABLED:
+            self._enter(_QUICK_STOP)
 
     # -- CanopenDevice hooks -------------------------------------------------------------------------
     def on_reset_application(self) -> None:
-        self.state = S.SWITCH_ON_DISABLED           # after the self test (CiA 402 transition 1)
+        self._scaling_val = None                    # the objects are back at their power-on values
+        self.state = _SWITCH_ON_DISABLED           # after the self test (CiA 402 transition 1)
         self._controlword = 0
         self._q = 0.0
         self._dq = 0.0
@@ -257,7 +265,7 @@ class Cia402Drive(CanopenDevice):
         self._last_command_us = self.now_us
 
     def on_advance(self, seconds: float) -> None:
-        if (self.state == S.OPERATION_ENABLED and self.nmt_state == NmtState.OPERATIONAL
+        if (self.state == _OPERATION_ENABLED and self.nmt_state == _NMT_OPERATIONAL
                 and self._rpdo_by_cob and self.now_us - self._last_command_us > self._timeout_us):
             self.fault(c3.EMCY_RPDO_TIMEOUT)
         self._check_reaction_end()
@@ -266,18 +274,18 @@ class Cia402Drive(CanopenDevice):
         self._last_command_us = self.now_us
 
     def on_state_change(self, state: NmtState) -> None:
-        if state == NmtState.OPERATIONAL:
+        if state == _NMT_OPERATIONAL:
             self._last_command_us = self.now_us
-        elif state in (NmtState.STOPPED, NmtState.INITIALISING) and self.state in _ENABLED:
+        elif state in (_NMT_STOPPED, _NMT_INITIALISING) and self.state in _ENABLED:
             self._abort_connection(c3.EMCY_COMMUNICATION)
 
     def on_heartbeat_lost(self, node_id: int) -> None:
         s = self.state
         if s in _ENABLED:
             self._abort_connection(c3.EMCY_HEARTBEAT)
-        elif s not in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+        elif s not in (_FAULT, _REACTION):
             super().on_heartbeat_lost(node_id)      # a communication error only: EMCY once
 
     def on_heartbeat_resumed(self, node_id: int) -> None:
-        if self.state not in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+        if self.state not in (_FAULT, _REACTION):
             super().on_heartbeat_resumed(node_id)   # a latched fault keeps its error to the reset

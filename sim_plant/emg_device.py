@@ -9,12 +9,11 @@ the EDS: every SYNC).
 """
 from __future__ import annotations
 
-import math
 from typing import Mapping, Sequence
 
 from canopen.objectdictionary import ObjectDictionary
 
-from sim_plant.canopen_device import CanopenDevice
+from sim_plant.canopen_device import CanopenDevice, od_key
 
 SAMPLES, CHANNEL_STATUS = 0x2000, 0x2001
 SCALE_MV = 1e-4                 # mV per bit (0.1 uV; the controller's emg_amplifier scale_mV)
@@ -30,6 +29,8 @@ class EmgAmplifier(CanopenDevice):
         super().__init__(od, node_id, parameters)
         self.channels = self.get(SAMPLES, 0)
         self._lead_off_mask = (1 << min(self.channels, RAIL_SHIFT)) - 1
+        self._sample_keys = tuple(od_key(SAMPLES, i + 1) for i in range(self.channels))
+        self._status_key = od_key(CHANNEL_STATUS, 0)
 
     def set_samples(self, values_mV: Sequence[float], status_bits: int = 0) -> None:
         """This SYNC's sample per channel (mV; missing channels read 0) and the lead-off bits
@@ -39,17 +40,19 @@ class EmgAmplifier(CanopenDevice):
             raise ValueError(f"EMG amplifier node {self.node_id}: {len(values_mV)} samples for "
                              f"{self.channels} channels")
         status = status_bits & self._lead_off_mask
-        for i in range(self.channels):
-            x = values_mV[i] / SCALE_MV if i < len(values_mV) else 0.0
-            if math.isnan(x):
+        values = self._values                      # the firmware's own writes (_store)
+        n = len(values_mV)
+        for i, key in enumerate(self._sample_keys):
+            x = values_mV[i] / SCALE_MV if i < n else 0.0
+            if x != x:                             # NaN
                 raw, railed = 0, True
             else:
                 raw = RAW_MAX if x >= RAW_MAX else (RAW_MIN if x <= RAW_MIN else round(x))
                 railed = raw == RAW_MAX or raw == RAW_MIN
             if railed and i < RAIL_SHIFT:
                 status |= 1 << (RAIL_SHIFT + i)
-            self._store(SAMPLES, i + 1, raw)
-        self._store(CHANNEL_STATUS, 0, status)
+            values[key] = raw
+        values[self._status_key] = status
 
     @property
     def samples_mV(self) -> tuple[float, ...]:

@@ -92,6 +92,13 @@ class PlantNode:
         self.bad_times = 0                         # TIMEs that disagreed with the cycle count
         self.gap = 1
         self.command_ids = tuple(cia301.rpdo_id(1, n) for n in self.drive_nodes)
+        self._routes: dict[int, tuple] = {}       # identifier -> the devices consuming it
+        self._routes_versions: tuple = ()         # ... for the devices' routing as it was then
+        # the instant of the last SYNC answered before its bookkeeping (answer_sync): the applied
+        # torques, the wearer's torque and the truth are settled before anything else happens
+        self._unsettled = False
+        self._truth_due = False
+        self._tau_e_at = 0                         # the sample of the EMG block at cycle k
 
     # -- frames in --------------------------------------------------------------------------
     def boot(self):
@@ -102,17 +109,27 @@ class PlantNode:
         return out
 
     def on_frame(self, can_id: int, data: bytes):
-        """One frame from the bus -> the frames the devices answer (a SYNC: the cycle's TPDOs)."""
+        """One frame from the bus -> the frames the devices answer (a SYNC: the cycle's TPDOs).
+        A frame goes to the devices that consume its identifier (rtexo: CanopenDevice.consumes)."""
         if can_id == cia301.SYNC_ID:
             counter = cia301.decode_sync(data)
             if counter is None:
                 return []
             frames, _ = self.on_sync(counter)
             return frames
+        if self._unsettled:
+            self._settle()
         if can_id == cia301.TIME_ID:
             self._on_time(data)
+        versions = tuple(dev.routing_version for dev in self.devices)
+        if versions != self._routes_versions:
+            self._routes = {}
+            self._routes_versions = versions
+        devices = self._routes.get(can_id)
+        if devices is None:
+            devices = self._routes[can_id] = tuple(dev for dev in self.devices if dev.consumes(can_id))
         out = []
-        for dev in self.devices:
+        for dev in devices:
             out += dev.on_frame(can_id, data)
         return out
 
@@ -133,11 +150,15 @@ class PlantNode:
     # -- time -------------------------------------------------------------------------------
     def _step(self) -> None:
         """Integrate the arm over one cycle with the applied torques and the wearer's torque."""
+        if self._unsettled:
+            self._settle()
         self.arm.advance([a - te for a, te in zip(self._applied, self.tau_e)], self.dt, self._braked)
 
     def advance(self) -> None:
         """Integrate [k, k+1] now (after the answer to SYNC(k) went out: the torques the drives
         latched at SYNC(k) and the wearer's are known), and load the next EMG block when due."""
+        if self._unsettled:
+            self._settle()
         if self.k is None or self._advanced:
             return
         self._step()
@@ -169,6 +190,16 @@ class PlantNode:
     def on_sync(self, counter: int):
         """SYNC with this counter -> (frames to send, truth tuple or None before the cycle is the
         master's). The arm was integrated to the previous interval's end (or is here)."""
+        frames = self.answer_sync(counter)
+        return frames, self.finish_sync()
+
+    def answer_sync(self, counter: int):
+        """The first half of ``on_sync``: the devices' answer to SYNC (-> the frames to send),
+        ahead of the cycle's bookkeeping that ``finish_sync`` (or whatever comes next) does, so
+        that a service sends the answer first. Either way the results are the same."""
+        if self._unsettled:
+            self._settle()
+        self._truth_due = False
         was_aligned = self.aligned
         k = self._next_k(counter)
         self._counter = counter
@@ -180,7 +211,7 @@ class PlantNode:
                 # clock past it, or a repeated SYNC): the world cannot go back, so the devices
                 # answer with what is there now and the cycle count stays
                 self.own_clock_cycles = 0
-                return self._deliver(counter), None
+                return self._deliver(counter)
             # the cycles to integrate: up to the SYNC's cycle from the plant's (those run on the
             # own clock are done; a first TIME relabels the count above, it adds no time)
             steps = k - self.k
@@ -191,7 +222,16 @@ class PlantNode:
                     self._tick(self.k + 1 + j, deliver=False)
         self.own_clock_cycles = 0
         frames = self._tick(k, counter=counter)
-        return frames, self.truth() if self.aligned else None
+        self._truth_due = self.aligned
+        return frames
+
+    def finish_sync(self):
+        """The second half of ``on_sync``: the torques the drives apply over [k, k+1], the
+        wearer's -> the cycle's truth tuple, or None before the cycle is the master's."""
+        if self._unsettled:
+            self._settle()
+        due, self._truth_due = self._truth_due, False
+        return self.truth() if due else None
 
     def _tick(self, k: int, deliver: bool = True, counter: int = 0):
         """The instant of cycle k: device clocks, the drives' joint state and fault schedule, the
@@ -218,20 +258,35 @@ class PlantNode:
         if self.amplifier is not None:
             rows = self._emg_q
             self.amplifier.set_samples([rows[m][i] for m in self._channel_of], self._status_at(i))
-        self.tau_e = self.wearer.activation_torque(k) if self.use_activation else [t[i] for t in self._tau_true]
+        self._tau_e_at = i
         if deliver:
-            sync = cia301.encode_sync(counter)
-            for dev in self.devices:
-                out += dev.on_frame(cia301.SYNC_ID, sync)
-        self._applied = [dr.applied_torque for dr in self.drives]
-        self._braked = [dr.braked for dr in self.drives]
+            out += self._deliver(counter)
+            self._unsettled = True             # _settle() before anything else happens
+        else:
+            self._settle()
         return out
 
+    def _settle(self) -> None:
+        """The rest of the instant of cycle k, after the answer: the wearer's torque and what
+        the drives apply over [k, k+1] (latched at the SYNC)."""
+        self._unsettled = False
+        self.tau_e = (self.wearer.activation_torque(self.k) if self.use_activation
+                      else [t[self._tau_e_at] for t in self._tau_true])
+        self._applied = [dr.applied_torque for dr in self.drives]
+        self._braked = [dr.braked for dr in self.drives]
+
     def _deliver(self, counter: int):
+        """SYNC to every device (its counter decoded once: on_sync where the device's SYNC
+        identifier is the standard one, else the frame as it came)."""
         out = []
-        sync = cia301.encode_sync(counter)
+        sync = None
         for dev in self.devices:
-            out += dev.on_frame(cia301.SYNC_ID, sync)
+            if dev.sync_cob == cia301.SYNC_ID:
+                out += dev.on_sync(counter)
+            else:
+                if sync is None:
+                    sync = cia301.encode_sync(counter)
+                out += dev.on_frame(cia301.SYNC_ID, sync)
         return out
 
     def _status_at(self, i: int) -> int:
@@ -304,6 +359,8 @@ class PlantNode:
 
     # -- frames out -------------------------------------------------------------------------
     def truth(self):
+        if self._unsettled:
+            self._settle()
         arm, d = self.arm, self.drives
         return (self.k * self.dt, self.k, *arm.q, *arm.dq, *self.tau_e,
                 *self._applied, *(int(dr.state) for dr in d))

@@ -131,10 +131,12 @@ class PlantService:
                         plant.advance()
                         advance_by = None
                     commanding = len(cmds_in) == len(cmd_ids)    # the last cycle's commands all came
-                    frames, truth = plant.on_sync(counter)
+                    # the answer goes out first; the cycle's bookkeeping (the applied and the
+                    # wearer's torques, the truth) is done after it, before anything else
+                    self._send(plant.answer_sync(counter))
+                    truth = plant.finish_sync()
                     if self.first_sync is None and plant.k is not None:
                         self.first_sync = (time.time_ns(), plant.k, self._network_epoch_us())
-                    self._send(frames)
                     # the arm is integrated over [k, k+1] after this cycle's commands came in (they
                     # apply from SYNC(k+1) and do not change it), so integrating never delays them
                     advance_by = clock() + 0.0007
