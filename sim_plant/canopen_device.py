@@ -85,6 +85,10 @@ def od_key(index: int, subindex: int) -> int:
     return index << 8 | subindex
 
 
+# bumped with every device's routing_version: one number says whether any device's routing
+# may have changed (the plant's routing table, sim_plant/node.py)
+ROUTING_EPOCH = [0]
+
 # NMT states as module constants: an IntEnum member looked up on its class costs ~0.1 us in
 # CPython 3.11, several times a frame on the hot paths
 _INITIALISING, _STOPPED = NmtState.INITIALISING, NmtState.STOPPED
@@ -395,6 +399,10 @@ class CanopenDevice:
             raise SdoAbort(c3.SDO_ABORT_PDO_LENGTH)
 
     # -- runtime state built from the communication objects -------------------------------------
+    def _routing_changed(self) -> None:
+        self.routing_version += 1
+        ROUTING_EPOCH[0] += 1
+
     @property
     def sync_cob(self) -> int:
         """The identifier of the SYNC this device consumes (0x1005)."""
@@ -412,7 +420,7 @@ class CanopenDevice:
                     and cob_id - c3.HEARTBEAT_BASE in self._consumers))
 
     def _comm_init(self) -> None:
-        self.routing_version += 1
+        self._routing_changed()
         v = self._values    # an optional object the EDS lacks: the service as CiA 301 predefines it
         self._sync_cob = v.get(od_key(SYNC_COB, 0), c3.SYNC_ID) & c3.COB_ID_MASK
         time_cob = v.get(od_key(TIME_COB, 0), 0)
@@ -428,7 +436,7 @@ class CanopenDevice:
         self._hb_due = self.now_us + self._hb_period_us
 
     def _consumers_init(self) -> None:
-        self.routing_version += 1
+        self._routing_changed()
         old = self._consumers
         self._consumers = {}
         if HB_CONSUMER not in self._indices:
@@ -500,7 +508,7 @@ class CanopenDevice:
     def _rpdos_changed(self) -> None:
         self._rpdo_by_cob = {p.cob_id: p for p in self._rpdos if p.valid}
         self._sync_rpdos = tuple(p for p in self._rpdos if p.valid and p.trans_type <= c3.TT_SYNC_MAX)
-        self.routing_version += 1
+        self._routing_changed()
 
     def _tpdos_changed(self) -> None:
         self._sync_tpdos = tuple(t for t in self._tpdos if t.valid and t.trans_type <= c3.TT_SYNC_MAX)
@@ -539,7 +547,7 @@ class CanopenDevice:
         if state == self.nmt_state:
             return
         if state == _INITIALISING or self.nmt_state == _INITIALISING:
-            self.routing_version += 1
+            self._routing_changed()
         self.nmt_state = state
         if state == _OPERATIONAL:
             for t in self._tpdos:

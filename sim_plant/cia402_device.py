@@ -55,7 +55,7 @@ ENCODER_RESOLUTION, GEAR_RATIO = 0x608F, 0x6091
 SUPPORTED_MODES = (0, cia402.MODE_CYCLIC_SYNC_TORQUE)
 EMCY_ENCODER = 0x7305          # CiA 402: incremental sensor 1 fault
 _I16 = (-(1 << 15), (1 << 15) - 1)
-_I32 = (-(1 << 31), (1 << 31) - 1)
+_I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 _TWO_PI = 2.0 * math.pi
 
 S = DriveState
@@ -194,11 +194,15 @@ class Cia402Drive(CanopenDevice):
         return self._scaling()[2]
 
     def _position_actual(self) -> int:
-        return _clamp(round(self._q * self._increments_per_rad()), _I32)
+        x = round(self._q * (self._scaling_val or self._scaling())[2])
+        return _I32_MIN if x < _I32_MIN else (_I32_MAX if x > _I32_MAX else x)
 
     def _velocity_actual(self) -> int:
         dq = self._dq
-        return _clamp(round(dq * self._increments_per_rad()), _I32) if math.isfinite(dq) else 0
+        if dq - dq != 0.0:                          # NaN or an infinity
+            return 0
+        x = round(dq * (self._scaling_val or self._scaling())[2])
+        return _I32_MIN if x < _I32_MIN else (_I32_MAX if x > _I32_MAX else x)
 
     def _torque_actual(self) -> int:
         return _clamp(round(self.applied_torque / self._nm_per_mille()), _I16)

@@ -25,6 +25,7 @@ from rtexo.fieldbus import cia301
 from rtexo.fieldbus.od import load_od
 from sim_plant import truth
 from sim_plant.arm import Arm
+from sim_plant.canopen_device import ROUTING_EPOCH
 from sim_plant.cia402_device import EMCY_ENCODER, Cia402Drive, DriveLimits
 from sim_plant.emg_device import SCALE_MV, EmgAmplifier
 
@@ -93,7 +94,7 @@ class PlantNode:
         self.gap = 1
         self.command_ids = tuple(cia301.rpdo_id(1, n) for n in self.drive_nodes)
         self._routes: dict[int, tuple] = {}       # identifier -> the devices consuming it
-        self._routes_versions: tuple = ()         # ... for the devices' routing as it was then
+        self._routes_epoch = -1                   # ... for the devices' routing as it was then
         # the instant of the last SYNC answered before its bookkeeping (answer_sync): the applied
         # torques, the wearer's torque and the truth are settled before anything else happens
         self._unsettled = False
@@ -121,10 +122,9 @@ class PlantNode:
             self._settle()
         if can_id == cia301.TIME_ID:
             self._on_time(data)
-        versions = tuple(dev.routing_version for dev in self.devices)
-        if versions != self._routes_versions:
+        if ROUTING_EPOCH[0] != self._routes_epoch:
             self._routes = {}
-            self._routes_versions = versions
+            self._routes_epoch = ROUTING_EPOCH[0]
         devices = self._routes.get(can_id)
         if devices is None:
             devices = self._routes[can_id] = tuple(dev for dev in self.devices if dev.consumes(can_id))

@@ -47,8 +47,9 @@ class PlantService:
         # epoch. Taken then: a later controller run writes its own, while the plant keeps its count
         self.first_sync: tuple[int, int, int | None] | None = None
         self._drive_states = plant.drive_states
-        # (plant cycle, monotonic time) of the first torque command answering each SYNC: with the
-        # controller's SYNC times this gives the sense -> actuate latency (bench/bench_latency.py)
+        # (plant cycle, monotonic time) of the first torque command answering each SYNC, taken when
+        # it came off the bus (before the drive handles it): with the controller's SYNC times this
+        # gives the sense -> actuate latency (bench/bench_latency.py)
         from array import array
         self.cmd_k = array("q")
         self.cmd_t = array("d")
@@ -119,7 +120,9 @@ class PlantService:
                     timeout = 0.0
             if timeout > 0.0:
                 tx.wait(timeout)
-            for can_id, data in tx.poll():
+            frames_in = tx.poll()
+            received = clock()                 # when these frames were taken off the bus
+            for can_id, data in frames_in:
                 self.frames_in += 1
                 if can_id == cia301.SYNC_ID:
                     sync_rx = clock()
@@ -158,7 +161,7 @@ class PlantService:
                             self._cmd_seen = plant.k
                             if len(self.cmd_t) < 10_000_000:
                                 self.cmd_k.append(plant.k)
-                                self.cmd_t.append(clock())
+                                self.cmd_t.append(received)
                         cmds_in.add(can_id)
                         if advance_by is not None and len(cmds_in) == len(cmd_ids):
                             plant.advance()
