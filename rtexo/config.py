@@ -528,11 +528,14 @@ def _cross_checks(cfg: Config) -> None:
         devices[d.name] = d
         n_sync = cfg.bus.sync_counter_overflow
         for t, pdo in enumerate(getattr(d, "tpdo", ())):
-            if pdo.transmission > 1 and not (n_sync and n_sync % pdo.transmission == 0 and
-                                             1 <= pdo.sync_start <= n_sync):
-                raise ConfigError(src, f"devices[{i}].tpdo[{t}]", "for a TPDO sent every n-th SYNC (n > 1): a SYNC "
-                                  "counter (bus.sync_counter_overflow a multiple of n) and a sync_start in "
-                                  "1..sync_counter_overflow, so the master knows the cycles it is due in",
+            # every n-th SYNC from its first SYNC in operational (sync_start 0), or from the SYNC
+            # whose counter is sync_start: the master follows the device's count either way
+            # (rtexo/hardware/canopen.py, Tpdo)
+            if pdo.transmission > 1 and pdo.sync_start and not (n_sync and n_sync % pdo.transmission == 0 and
+                                                                pdo.sync_start <= n_sync):
+                raise ConfigError(src, f"devices[{i}].tpdo[{t}]", "for a TPDO sent every n-th SYNC (n > 1) from a "
+                                  "sync_start: a SYNC counter (bus.sync_counter_overflow a multiple of n) and a "
+                                  "sync_start in 1..sync_counter_overflow (or sync_start 0: from the first SYNC)",
                                   {"transmission": pdo.transmission, "sync_start": pdo.sync_start,
                                    "sync_counter_overflow": n_sync})
     for i, j in enumerate(cfg.joints):

@@ -49,3 +49,30 @@ def test_a_statusword_seen_off_the_model_resets_its_phase():
     t.phase = (t.phase + 4) % t.every                  # as after a SYNC lost on the bus
     misses = sum(not _complete_after_answer(pair, pair.k) for _ in range(30))
     assert misses <= 1, f"{misses} incomplete cycles: the phase was not taken from the frame"
+
+
+def test_without_a_sync_start_value_the_drive_counts_from_its_first_sync_and_the_controller_too(tmp_path):
+    # a drive without 0x1800:6 (docs/canopen.md, EPOS4 caveat 5): TPDO2 every 10th SYNC from the
+    # first SYNC in operational
+    import yaml
+
+    from rtexo.config import load_config
+    from rtexo.resources import config_path
+    raw = yaml.safe_load(config_path("paper.yaml").read_text())
+    for dev in raw["devices"]:
+        if dev["kind"] == "cia402":
+            dev["tpdo"] = [{"objects": [0x6064, 0x606C]}, {"objects": [0x6041], "transmission": 10}]
+    path = tmp_path / "no_sync_start.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    pair = NodePair(load_config(path))
+    k = 0
+    incomplete = []
+    while pair.c.state != State.RUNNING:
+        pair.step()
+        assert pair.k < 400, pair.c.state.name
+    k = pair.k + 7                                      # some SYNCs not sent
+    for _ in range(60):
+        if not _complete_after_answer(pair, k):
+            incomplete.append(k)
+        k += 1
+    assert not incomplete, incomplete[:10]
