@@ -12,7 +12,9 @@ means missed SYNCs: the arm and the devices' clocks advance over them. Until a T
 cycle a SYNC is, the plant counts its own cycles and publishes no truth (its k would not be the
 controller's). A SYNC that resumes after the plant ran on its own clock (``run_without_sync``) is
 answered at once, the world having moved on. The plant's own faults (EMG amplifier, drive
-errors: sim_plant/faults.py) are scheduled in absolute cycles.
+errors: sim_plant/faults.py) are scheduled in absolute cycles. A service answers SYNC in two
+halves (``answer_sync``: the frames, sent at once; ``finish_sync``: the applied and the wearer's
+torques, the truth), with the results of ``on_sync``, which does both.
 """
 from __future__ import annotations
 
@@ -111,7 +113,7 @@ class PlantNode:
 
     def on_frame(self, can_id: int, data: bytes):
         """One frame from the bus -> the frames the devices answer (a SYNC: the cycle's TPDOs).
-        A frame goes to the devices that consume its identifier (rtexo: CanopenDevice.consumes)."""
+        A frame goes to the devices that consume its identifier (CanopenDevice.consumes)."""
         if can_id == cia301.SYNC_ID:
             counter = cia301.decode_sync(data)
             if counter is None:
