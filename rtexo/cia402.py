@@ -73,35 +73,36 @@ def state_from_statusword(sw: int) -> DriveState:
     return DriveState.NOT_READY_TO_SWITCH_ON
 
 
-# the states as module constants: an IntEnum member looked up on its class costs ~0.1 us in
-# CPython 3.11, several times a cycle per drive on the hot paths
-_NOT_READY, _DISABLED, _READY, _SWITCHED_ON, _ENABLED, _QUICK_STOP, _REACTION, _FAULT = DriveState
+# the states as module constants (for the drive emulation too): an IntEnum member looked up on
+# its class costs ~0.1 us in CPython 3.11, several times a cycle per drive on the hot paths
+(NOT_READY_TO_SWITCH_ON, SWITCH_ON_DISABLED, READY_TO_SWITCH_ON, SWITCHED_ON, OPERATION_ENABLED,
+ QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE, FAULT) = DriveState
 
 
 def next_state(state: DriveState, controlword: int) -> DriveState:
     """The device-control state machine's transitions driven by the controlword (CiA 402 fig. 5).
     Fault transitions (errors) are the drive's own and not handled here; fault reset is."""
-    if state == _FAULT:
-        return _DISABLED if controlword & CW_FAULT_RESET else state
-    if state == _REACTION or state == _NOT_READY:
+    if state == FAULT:
+        return SWITCH_ON_DISABLED if controlword & CW_FAULT_RESET else state
+    if state == FAULT_REACTION_ACTIVE or state == NOT_READY_TO_SWITCH_ON:
         return state
     if not controlword & 0x0002:                       # disable voltage
-        return _DISABLED
+        return SWITCH_ON_DISABLED
     if not controlword & 0x0004:                       # quick stop (bit 2 low)
-        if state == _ENABLED:
-            return _QUICK_STOP
-        return _DISABLED if state != _QUICK_STOP else state
+        if state == OPERATION_ENABLED:
+            return QUICK_STOP_ACTIVE
+        return SWITCH_ON_DISABLED if state != QUICK_STOP_ACTIVE else state
     low = controlword & 0x000F
-    if state == _QUICK_STOP:
+    if state == QUICK_STOP_ACTIVE:
         return state                                   # completes to SWITCH_ON_DISABLED by itself
     if low == 0x0006:                                  # shutdown
-        return _READY
+        return READY_TO_SWITCH_ON
     if low == 0x0007:                                  # switch on / disable operation
-        return _SWITCHED_ON if state == _READY or state == _SWITCHED_ON or state == _ENABLED else state
+        return SWITCHED_ON if state == READY_TO_SWITCH_ON or state == SWITCHED_ON or state == OPERATION_ENABLED else state
     if low == 0x000F:                                  # enable operation (from switched on)
-        if state == _SWITCHED_ON or state == _ENABLED:
-            return _ENABLED
-        if state == _READY:
-            return _SWITCHED_ON
+        if state == SWITCHED_ON or state == OPERATION_ENABLED:
+            return OPERATION_ENABLED
+        if state == READY_TO_SWITCH_ON:
+            return SWITCHED_ON
         return state
     return state

@@ -67,11 +67,11 @@ class Master:
     # -- per cycle ------------------------------------------------------------------------------
     def counter(self, k: int) -> int:
         """The SYNC counter of cycle k (CiA 301: 1..overflow), 0 when SYNC carries none."""
-        return k % self.overflow + 1 if self.overflow else 0
+        return cia301.sync_counter(k, self.overflow)
 
     def sync_frames(self, k: int) -> list[tuple[int, bytes]]:
         """TIME when due (just before its SYNC), then SYNC(k)."""
-        sync = (cia301.SYNC_ID, self._sync[k % self.overflow + 1] if self._sync else self._sync0)
+        sync = (cia301.SYNC_ID, self._sync[cia301.sync_counter(k, self.overflow)] if self._sync else self._sync0)
         if self._first or k % self.time_every == 0:
             self._first = False
             return [(cia301.TIME_ID, cia301.encode_time_us(self.epoch_us + k * self.period_us)), sync]

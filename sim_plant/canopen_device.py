@@ -85,14 +85,14 @@ def od_key(index: int, subindex: int) -> int:
     return index << 8 | subindex
 
 
-# bumped with every device's routing_version: one number says whether any device's routing
-# may have changed (the plant's routing table, sim_plant/node.py)
+# bumped whenever the identifiers any device consumes may change (CanopenDevice.consumes): the
+# plant's routing table (sim_plant/node.py) holds while it stays
 ROUTING_EPOCH = [0]
 
-# NMT states as module constants: an IntEnum member looked up on its class costs ~0.1 us in
-# CPython 3.11, several times a frame on the hot paths
-_INITIALISING, _STOPPED = NmtState.INITIALISING, NmtState.STOPPED
-_OPERATIONAL, _PRE_OPERATIONAL = NmtState.OPERATIONAL, NmtState.PRE_OPERATIONAL
+# NMT states as module constants (for the behaviour subclasses too): an IntEnum member looked up
+# on its class costs ~0.1 us in CPython 3.11, several times a frame on the hot paths
+INITIALISING, STOPPED = NmtState.INITIALISING, NmtState.STOPPED
+OPERATIONAL, PRE_OPERATIONAL = NmtState.OPERATIONAL, NmtState.PRE_OPERATIONAL
 
 
 class _Tpdo:
@@ -171,7 +171,7 @@ class CanopenDevice:
         self._readers: dict[int, Callable[[], object]] = {}
         self._writers: dict[int, Callable[[object], None]] = {}
         self._readers[od_key(ERROR_REGISTER, 0)] = self._error_register
-        self.nmt_state = _INITIALISING
+        self.nmt_state = INITIALISING
         self.now_us = 0                      # the device's time: the sum of advance() steps
         self.cycle: int | None = None        # absolute cycle of the last SYNC (module docstring)
         self.network_time_us: int | None = None   # the last TIME received, us since 1984-01-01
@@ -186,8 +186,6 @@ class CanopenDevice:
         self._sync_tpdos: tuple[_Tpdo, ...] = ()      # valid, synchronous (sent on SYNC)
         self._event_tpdos: tuple[_Tpdo, ...] = ()     # valid, event-driven (254, 255)
         self._consumers: dict[int, _Consumer] = {}
-        # bumped whenever the identifiers the device consumes may change (consumes())
-        self.routing_version = 0
         self._sdo_reset()
         self._comm_init()
         self._hb_restart()
@@ -282,7 +280,7 @@ class CanopenDevice:
             raise SdoAbort(c3.SDO_ABORT_READ_ONLY)
         value = self._decode(key, var, data)
         if RPDO_COMM <= index < TPDO_MAP + 0x200:
-            if self.nmt_state != _PRE_OPERATIONAL:
+            if self.nmt_state != PRE_OPERATIONAL:
                 raise SdoAbort(c3.SDO_ABORT_DEVICE_STATE)
             self._check_pdo_write(index, subindex, value)
         elif index < 0x2000:
@@ -400,7 +398,6 @@ class CanopenDevice:
 
     # -- runtime state built from the communication objects -------------------------------------
     def _routing_changed(self) -> None:
-        self.routing_version += 1
         ROUTING_EPOCH[0] += 1
 
     @property
@@ -411,8 +408,8 @@ class CanopenDevice:
     def consumes(self, cob_id: int) -> bool:
         """Whether a frame with this identifier can do anything in the device (NMT, its SDO
         server, SYNC, TIME, its RPDOs, a heartbeat it monitors); the answer holds until
-        ``routing_version`` changes."""
-        if self.nmt_state == _INITIALISING:
+        ``ROUTING_EPOCH`` changes."""
+        if self.nmt_state == INITIALISING:
             return False
         return (cob_id == c3.NMT_ID or cob_id == c3.sdo_rx_id(self.node_id) or cob_id == self._sync_cob
                 or cob_id == self._time_cob or cob_id in self._rpdo_by_cob
@@ -522,7 +519,7 @@ class CanopenDevice:
         return self._drain()
 
     def _reset(self, application: bool) -> None:
-        self._set_state(_INITIALISING)   # the hooks see the device as it was
+        self._set_state(INITIALISING)   # the hooks see the device as it was
         if application:
             self._values.update(self._power_on)
             self._errors.clear()
@@ -540,22 +537,22 @@ class CanopenDevice:
             self._tpdo_init(t)
         for r in self._rpdos:
             self._rpdo_init(r)
-        self._out.append((c3.heartbeat_id(self.node_id), c3.encode_heartbeat(_INITIALISING)))
-        self._set_state(_PRE_OPERATIONAL)
+        self._out.append((c3.heartbeat_id(self.node_id), c3.encode_heartbeat(INITIALISING)))
+        self._set_state(PRE_OPERATIONAL)
 
     def _set_state(self, state: NmtState) -> None:
         if state == self.nmt_state:
             return
-        if state == _INITIALISING or self.nmt_state == _INITIALISING:
+        if state == INITIALISING or self.nmt_state == INITIALISING:
             self._routing_changed()
         self.nmt_state = state
-        if state == _OPERATIONAL:
+        if state == OPERATIONAL:
             for t in self._tpdos:
                 t.last, t.countdown, t.allowed_at, t.event_at = None, None, 0, 0
         else:
             for r in self._rpdos:
                 r.pending = None
-        if state == _STOPPED:
+        if state == STOPPED:
             self._sdo_reset()
         self.on_state_change(state)
 
@@ -565,11 +562,11 @@ class CanopenDevice:
             return
         command = decoded[0]
         if command == c3.NMT_START:
-            self._set_state(_OPERATIONAL)
+            self._set_state(OPERATIONAL)
         elif command == c3.NMT_STOP:
-            self._set_state(_STOPPED)
+            self._set_state(STOPPED)
         elif command == c3.NMT_ENTER_PRE_OPERATIONAL:
-            self._set_state(_PRE_OPERATIONAL)
+            self._set_state(PRE_OPERATIONAL)
         elif command == c3.NMT_RESET_NODE:
             self._reset(application=True)
         elif command == c3.NMT_RESET_COMMUNICATION:
@@ -579,19 +576,19 @@ class CanopenDevice:
     def on_frame(self, cob_id: int, data: bytes) -> list[Frame]:
         """One received CAN frame -> the frames to send (all services but the clock's)."""
         state = self.nmt_state
-        if state == _INITIALISING:
+        if state == INITIALISING:
             return []                               # not powered on
         if cob_id == self._sync_cob:
             counter = c3.decode_sync(data)
             return self.on_sync(counter) if counter is not None else self._drain()
         r = self._rpdo_by_cob.get(cob_id)
         if r is not None:
-            if state == _OPERATIONAL:
+            if state == OPERATIONAL:
                 self._on_rpdo(r, data)
         elif cob_id == c3.NMT_ID:
             self._on_nmt(data)
         elif cob_id == c3.sdo_rx_id(self.node_id):
-            if state != _STOPPED:
+            if state != STOPPED:
                 self._on_sdo(data)
         elif cob_id == self._time_cob:
             self._on_time(data)
@@ -642,7 +639,7 @@ class CanopenDevice:
     def on_sync(self, counter: int | None = 0) -> list[Frame]:
         """SYNC (counter 1..240, or 0/None without): cycle bookkeeping; in Operational, apply the
         synchronous RPDOs received since the last SYNC, then transmit the synchronous TPDOs."""
-        if self.nmt_state == _INITIALISING:
+        if self.nmt_state == INITIALISING:
             return []
         counter = counter or 0
         if self._next_cycle is not None:
@@ -651,7 +648,7 @@ class CanopenDevice:
             n = self._sync_overflow
             self.cycle += (counter - self._last_counter) % n if n and counter and self._last_counter else 1
         self._last_counter = counter
-        if self.nmt_state != _OPERATIONAL:
+        if self.nmt_state != OPERATIONAL:
             return self._drain()
         for r in self._sync_rpdos:
             if r.pending is not None:
@@ -681,7 +678,7 @@ class CanopenDevice:
         """``seconds`` of device time passed: heartbeat consumer timeouts, the subclass's own
         loop (``on_advance``), heartbeat producer, event-driven TPDOs -> the frames to send."""
         now = self.now_us = self.now_us + round(seconds * 1e6)
-        if self.nmt_state == _INITIALISING:
+        if self.nmt_state == INITIALISING:
             return []
         for node, c in self._consumers.items():
             if c.last_us is not None and not c.lost and now - c.last_us > c.timeout_us:
@@ -693,7 +690,7 @@ class CanopenDevice:
             self._hb_due += self._hb_period_us
             if self._hb_due <= now:                 # a long step: no burst to catch up
                 self._hb_due = now + self._hb_period_us
-        if self.nmt_state == _OPERATIONAL:
+        if self.nmt_state == OPERATIONAL:
             for t in self._event_tpdos:
                 if now >= t.allowed_at:
                     data = t.sample()
@@ -744,7 +741,7 @@ class CanopenDevice:
         self._send_emcy(c3.EMCY_NO_ERROR, b"")
 
     def _send_emcy(self, code: int, manufacturer: bytes) -> None:
-        if self._emcy_cob >= 0 and self.nmt_state in (_PRE_OPERATIONAL, _OPERATIONAL):
+        if self._emcy_cob >= 0 and self.nmt_state in (PRE_OPERATIONAL, OPERATIONAL):
             self._out.append((self._emcy_cob, c3.encode_emcy(code, self._error_register(), manufacturer)))
 
     # -- hooks for behaviour subclasses ---------------------------------------------------------------

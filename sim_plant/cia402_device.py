@@ -39,11 +39,12 @@ from typing import Mapping
 from canopen.objectdictionary import ObjectDictionary
 
 from rtexo import cia402
-from rtexo.cia402 import DriveState
+from rtexo.cia402 import (FAULT, FAULT_REACTION_ACTIVE, OPERATION_ENABLED, QUICK_STOP_ACTIVE, SWITCH_ON_DISABLED,
+                          DriveState)
 from rtexo.fieldbus import cia301 as c3
 from rtexo.fieldbus.cia301 import NmtState
 from rtexo.gsf import actuator
-from sim_plant.canopen_device import CanopenDevice, SdoAbort, od_key
+from sim_plant.canopen_device import INITIALISING, OPERATIONAL, STOPPED, CanopenDevice, SdoAbort, od_key
 
 ERROR_CODE, CONTROLWORD, STATUSWORD = 0x603F, 0x6040, 0x6041
 ABORT_CONNECTION, QUICK_STOP_OPTION = 0x6007, 0x605A
@@ -55,16 +56,11 @@ ENCODER_RESOLUTION, GEAR_RATIO = 0x608F, 0x6091
 SUPPORTED_MODES = (0, cia402.MODE_CYCLIC_SYNC_TORQUE)
 EMCY_ENCODER = 0x7305          # CiA 402: incremental sensor 1 fault
 _I16 = (-(1 << 15), (1 << 15) - 1)
-_I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
+_I32 = (-(1 << 31), (1 << 31) - 1)
 _TWO_PI = 2.0 * math.pi
 
-S = DriveState
-# states as module constants (an IntEnum member looked up on its class costs ~0.1 us in CPython 3.11)
-_REACTION, _FAULT, _QUICK_STOP = S.FAULT_REACTION_ACTIVE, S.FAULT, S.QUICK_STOP_ACTIVE
-_OPERATION_ENABLED, _SWITCH_ON_DISABLED = S.OPERATION_ENABLED, S.SWITCH_ON_DISABLED
-_NMT_INITIALISING, _NMT_OPERATIONAL, _NMT_STOPPED = NmtState.INITIALISING, NmtState.OPERATIONAL, NmtState.STOPPED
-_REACTING = (_QUICK_STOP, _REACTION)
-_ENABLED = (_OPERATION_ENABLED, _QUICK_STOP)
+_REACTING = (QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE)
+_ENABLED = (OPERATION_ENABLED, QUICK_STOP_ACTIVE)
 
 
 @dataclass(frozen=True)
@@ -120,7 +116,7 @@ class Cia402Drive(CanopenDevice):
     def applied_torque(self) -> float:
         """Joint torque (Nm) the drive applies over the next interval: |.| <= T_i and 0x6072."""
         s = self.state
-        if s == _OPERATION_ENABLED:
+        if s == OPERATION_ENABLED:
             if self._values[self._k_mode] != cia402.MODE_CYCLIC_SYNC_TORQUE:
                 return 0.0
             tau = self._values[self._k_target] * self._nm_per_mille()
@@ -135,7 +131,7 @@ class Cia402Drive(CanopenDevice):
     @property
     def braked(self) -> bool:
         """The brake holds the joint: the drive produces no torque."""
-        if self.state == _OPERATION_ENABLED:
+        if self.state == OPERATION_ENABLED:
             return self._values[self._k_mode] != cia402.MODE_CYCLIC_SYNC_TORQUE
         return self.state not in _REACTING
 
@@ -152,19 +148,19 @@ class Cia402Drive(CanopenDevice):
         """A detected error (the drive's monitoring or the plant's fault schedule): EMCY, 0x603F,
         then the fault reaction if the drive is producing torque, else Fault at once."""
         s = self.state
-        if s in (_FAULT, _REACTION):
+        if s in (FAULT, FAULT_REACTION_ACTIVE):
             return
         self.emcy(code, register_bits)
         self._store(ERROR_CODE, 0, code)
         if s in _ENABLED:
             # a fault during a quick stop goes on with that stop: the time without the brake
             # stays within quick_stop_max_s
-            if s != _QUICK_STOP:
+            if s != QUICK_STOP_ACTIVE:
                 self._reaction_start_us = self.now_us
-            self.state = _REACTION
+            self.state = FAULT_REACTION_ACTIVE
             self._check_reaction_end()
         else:
-            self.state = _FAULT
+            self.state = FAULT
 
     # -- scaling (0x6076, 0x608F, 0x6091) ------------------------------------------------------------
     def _scaling(self) -> tuple[float, float, float]:
@@ -194,15 +190,11 @@ class Cia402Drive(CanopenDevice):
         return self._scaling()[2]
 
     def _position_actual(self) -> int:
-        x = round(self._q * (self._scaling_val or self._scaling())[2])
-        return _I32_MIN if x < _I32_MIN else (_I32_MAX if x > _I32_MAX else x)
+        return _clamp(round(self._q * self._increments_per_rad()), _I32)
 
     def _velocity_actual(self) -> int:
         dq = self._dq
-        if dq - dq != 0.0:                          # NaN or an infinity
-            return 0
-        x = round(dq * (self._scaling_val or self._scaling())[2])
-        return _I32_MIN if x < _I32_MIN else (_I32_MAX if x > _I32_MAX else x)
+        return _clamp(round(dq * self._increments_per_rad()), _I32) if math.isfinite(dq) else 0
 
     def _torque_actual(self) -> int:
         return _clamp(round(self.applied_torque / self._nm_per_mille()), _I16)
@@ -215,9 +207,9 @@ class Cia402Drive(CanopenDevice):
     def _on_controlword(self, cw: int) -> None:
         previous, self._controlword = self._controlword, cw
         s = self.state
-        if s == _FAULT:
+        if s == FAULT:
             if cw & cia402.CW_FAULT_RESET and not previous & cia402.CW_FAULT_RESET:
-                self.state = _SWITCH_ON_DISABLED
+                self.state = SWITCH_ON_DISABLED
                 self._store(ERROR_CODE, 0, 0)
                 self.clear_error()
             return
@@ -226,13 +218,13 @@ class Cia402Drive(CanopenDevice):
             self._enter(new)
 
     def _enter(self, new: DriveState) -> None:
-        if new == _QUICK_STOP and self.get(QUICK_STOP_OPTION) == 0:
-            new = _SWITCH_ON_DISABLED              # disable drive function: no deceleration
+        if new == QUICK_STOP_ACTIVE and self.get(QUICK_STOP_OPTION) == 0:
+            new = SWITCH_ON_DISABLED              # disable drive function: no deceleration
         self.state = new
-        if new == _QUICK_STOP:
+        if new == QUICK_STOP_ACTIVE:
             self._reaction_start_us = self.now_us
             self._check_reaction_end()
-        elif new == _OPERATION_ENABLED:
+        elif new == OPERATION_ENABLED:
             self._last_command_us = self.now_us
 
     def _check_reaction_end(self) -> None:
@@ -243,7 +235,7 @@ class Cia402Drive(CanopenDevice):
         dq = self._dq
         if (not math.isfinite(dq) or abs(dq) < self.limits.standstill_velocity
                 or self.now_us - self._reaction_start_us >= self._stop_us):
-            self.state = _FAULT if s == _REACTION else _SWITCH_ON_DISABLED
+            self.state = FAULT if s == FAULT_REACTION_ACTIVE else SWITCH_ON_DISABLED
 
     def _abort_connection(self, code: int) -> None:
         """A communication loss while enabled: the reaction 0x6007 selects (CiA 402)."""
@@ -254,14 +246,14 @@ class Cia402Drive(CanopenDevice):
         if not self.error_active(code):
             self.emcy(code)
         if option == 2:
-            self._enter(_SWITCH_ON_DISABLED)
-        elif option == 3 and self.state == _OPERATION_ENABLED:
-            self._enter(_QUICK_STOP)
+            self._enter(SWITCH_ON_DISABLED)
+        elif option == 3 and self.state == OPERATION_ENABLED:
+            self._enter(QUICK_STOP_ACTIVE)
 
     # -- CanopenDevice hooks -------------------------------------------------------------------------
     def on_reset_application(self) -> None:
         self._scaling_val = None                    # the objects are back at their power-on values
-        self.state = _SWITCH_ON_DISABLED           # after the self test (CiA 402 transition 1)
+        self.state = SWITCH_ON_DISABLED           # after the self test (CiA 402 transition 1)
         self._controlword = 0
         self._q = 0.0
         self._dq = 0.0
@@ -269,7 +261,7 @@ class Cia402Drive(CanopenDevice):
         self._last_command_us = self.now_us
 
     def on_advance(self, seconds: float) -> None:
-        if (self.state == _OPERATION_ENABLED and self.nmt_state == _NMT_OPERATIONAL
+        if (self.state == OPERATION_ENABLED and self.nmt_state == OPERATIONAL
                 and self._rpdo_by_cob and self.now_us - self._last_command_us > self._timeout_us):
             self.fault(c3.EMCY_RPDO_TIMEOUT)
         self._check_reaction_end()
@@ -278,18 +270,18 @@ class Cia402Drive(CanopenDevice):
         self._last_command_us = self.now_us
 
     def on_state_change(self, state: NmtState) -> None:
-        if state == _NMT_OPERATIONAL:
+        if state == OPERATIONAL:
             self._last_command_us = self.now_us
-        elif state in (_NMT_STOPPED, _NMT_INITIALISING) and self.state in _ENABLED:
+        elif state in (STOPPED, INITIALISING) and self.state in _ENABLED:
             self._abort_connection(c3.EMCY_COMMUNICATION)
 
     def on_heartbeat_lost(self, node_id: int) -> None:
         s = self.state
         if s in _ENABLED:
             self._abort_connection(c3.EMCY_HEARTBEAT)
-        elif s not in (_FAULT, _REACTION):
+        elif s not in (FAULT, FAULT_REACTION_ACTIVE):
             super().on_heartbeat_lost(node_id)      # a communication error only: EMCY once
 
     def on_heartbeat_resumed(self, node_id: int) -> None:
-        if self.state not in (_FAULT, _REACTION):
+        if self.state not in (FAULT, FAULT_REACTION_ACTIVE):
             super().on_heartbeat_resumed(node_id)   # a latched fault keeps its error to the reset

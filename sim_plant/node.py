@@ -101,7 +101,6 @@ class PlantNode:
         # torques, the wearer's torque and the truth are settled before anything else happens
         self._unsettled = False
         self._truth_due = False
-        self._tau_e_at = 0                         # the sample of the EMG block at cycle k
 
     # -- frames in --------------------------------------------------------------------------
     def boot(self):
@@ -152,8 +151,6 @@ class PlantNode:
     # -- time -------------------------------------------------------------------------------
     def _step(self) -> None:
         """Integrate the arm over one cycle with the applied torques and the wearer's torque."""
-        if self._unsettled:
-            self._settle()
         self.arm.advance([a - te for a, te in zip(self._applied, self.tau_e)], self.dt, self._braked)
 
     def advance(self) -> None:
@@ -260,7 +257,6 @@ class PlantNode:
         if self.amplifier is not None:
             rows = self._emg_q
             self.amplifier.set_samples([rows[m][i] for m in self._channel_of], self._status_at(i))
-        self._tau_e_at = i
         if deliver:
             out += self._deliver(counter)
             self._unsettled = True             # _settle() before anything else happens
@@ -273,7 +269,7 @@ class PlantNode:
         the drives apply over [k, k+1] (latched at the SYNC)."""
         self._unsettled = False
         self.tau_e = (self.wearer.activation_torque(self.k) if self.use_activation
-                      else [t[self._tau_e_at] for t in self._tau_true])
+                      else [t[self.k % BLOCK] for t in self._tau_true])
         self._applied = [dr.applied_torque for dr in self.drives]
         self._braked = [dr.braked for dr in self.drives]
 

@@ -120,9 +120,9 @@ class PlantService:
                     timeout = 0.0
             if timeout > 0.0:
                 tx.wait(timeout)
-            frames_in = tx.poll()
+            batch = tx.poll()
             received = clock()                 # when these frames were taken off the bus
-            for can_id, data in frames_in:
+            for can_id, data in batch:
                 self.frames_in += 1
                 if can_id == cia301.SYNC_ID:
                     sync_rx = clock()

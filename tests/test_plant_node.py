@@ -11,6 +11,7 @@ from rtexo.cycle import Cycle
 from rtexo.fieldbus import cia301
 from sim_plant import wearers
 from sim_plant.config import plant_config
+from sim_plant.canopen_device import ROUTING_EPOCH
 from sim_plant.inprocess import PlantBus
 from sim_plant.node import PlantNode
 
@@ -95,10 +96,10 @@ def test_a_device_consumes_what_its_configuration_says_and_routing_follows_a_rem
     assert plant._routes[rpdo1] == (drive1,)
     # RPDO1 of drive 1 to another identifier over its own SDO rules (pre-operational): invalid,
     # then valid at 0x2FF
-    version = drive1.routing_version
+    epoch = ROUTING_EPOCH[0]
     drive1._sdo_write(0x1400, 1, (rpdo1 | 0x80000000).to_bytes(4, "little"))
     drive1._sdo_write(0x1400, 1, (0x2FF).to_bytes(4, "little"))
-    assert drive1.routing_version != version
+    assert ROUTING_EPOCH[0] != epoch
     assert drive1.consumes(0x2FF) and not drive1.consumes(rpdo1)
     plant.on_frame(0x2FF, bytes(6))
     assert plant._routes[0x2FF] == (drive1,) and rpdo1 not in plant._routes        # the table was rebuilt

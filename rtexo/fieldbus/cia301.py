@@ -122,6 +122,11 @@ def decode_heartbeat(data: bytes) -> int | None:
 
 
 # -- SYNC (CiA 301 7.2.5): no data, or a counter 1..0x1019 ---------------------------------
+def sync_counter(k: int, overflow: int) -> int:
+    """The SYNC counter of cycle k (1..overflow, 0x1019), 0 when SYNC carries none."""
+    return k % overflow + 1 if overflow else 0
+
+
 def encode_sync(counter: int = 0) -> bytes:
     """counter 0: a SYNC without counter (0x1019 = 0); 1..240 otherwise."""
     return _BYTE[counter] if counter else b""

@@ -131,10 +131,9 @@ class Tpdo:
             self.phase = k % self.every
 
     def received(self, k: int) -> None:
-        """It came in cycle k: the device's phase, whatever the model said."""
-        if self.every > 1:
-            self.started = True
-            self.phase = k % self.every
+        """It came in cycle k (every > 1): the device's phase, whatever the model said."""
+        self.started = True
+        self.phase = k % self.every
 
 
 class CanopenInterface:
@@ -298,8 +297,7 @@ class CanopenInterface:
         if self._sparse:
             last, self._sync_k = self._sync_k, k
             skipped = 0 if last is None or k <= last else k - last - 1
-            n = self.sync_overflow
-            counter = k % n + 1 if n else 0
+            counter = cia301.sync_counter(k, self.sync_overflow)
             for t in self._sparse:
                 t.on_sync(k, counter, skipped)
 
