@@ -68,8 +68,26 @@ def _f(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _columns(samples: np.ndarray, fields, names) -> np.ndarray:
+    """The named columns of samples, (cycles, len(names)): a view when they are adjacent fields
+    (no copy: read it, never write it), else a stacked copy."""
+    at = [fields.index(n) for n in names]
+    if at and at == list(range(at[0], at[0] + len(at))):
+        return samples[:, at[0]:at[0] + len(at)]
+    return np.stack([samples[:, i] for i in at], axis=1)
+
+
 def _cols(result: RunResult, *names: str) -> np.ndarray:
-    return np.stack([result.column(n) for n in names], axis=1)
+    return _columns(result.state, result.state_fields, names)
+
+
+def _rows(mask: np.ndarray):
+    """A boolean row mask as a slice when its True rows are one block (the RUNNING samples of a
+    run are): indexing with it gives a view, not a copy, of the same rows."""
+    at = np.flatnonzero(mask)
+    if at.size and at[-1] - at[0] + 1 == at.size:
+        return slice(int(at[0]), int(at[-1]) + 1)
+    return mask
 
 
 def _n_joints(result: RunResult) -> int:
@@ -87,8 +105,21 @@ def _wearer_joint(cfg: Config) -> int:
     return max(range(cfg.n_joints), key=lambda i: cfg.emg.M_e[i])
 
 
+def _by_column(f, a: np.ndarray) -> np.ndarray:
+    """f(column) for each column of a (cycles, N) -> (N,): what f(a, axis=0) gives for f a max
+    or a min (exact, in any order), column by column. numpy reduces a row-major array with few
+    columns over axis 0 ~20x slower (paper run: 1.3 ms against 60 us), and the sweep computes
+    these metrics once per lane."""
+    return np.array([f(a[:, i]) for i in range(a.shape[1])], dtype=np.float64)
+
+
+def _peak(a: np.ndarray) -> np.ndarray:
+    """max |.| of each column of a (cycles, N)."""
+    return _by_column(lambda c: np.max(np.abs(c)), a)
+
+
 def _absmax(a: np.ndarray) -> list[float | None]:
-    return [_f(v) for v in np.max(np.abs(a), axis=0)] if a.size else [None] * a.shape[1]
+    return [_f(v) for v in _peak(a)] if a.size else [None] * a.shape[1]
 
 
 def running(result: RunResult) -> np.ndarray:
@@ -104,7 +135,8 @@ def normalised_error(result: RunResult, _xi=None, _run=None) -> np.ndarray:
     for every sample. A component that is identically zero stays zero."""
     xi = _joint_cols(result, "xi") if _xi is None else _xi
     run = running(result) if _run is None else _run
-    peak = np.max(np.abs(xi[run]), axis=0) if run.any() else np.zeros(xi.shape[1])
+    rows = xi[run]
+    peak = _peak(rows) if len(rows) else np.zeros(xi.shape[1])
     return np.divide(xi, peak, out=np.zeros_like(xi), where=peak > 0)
 
 
@@ -195,19 +227,20 @@ def metrics(result: RunResult, cfg: Config) -> dict:
     u = _joint_cols(result, "u", n)
     tau = _joint_cols(result, "tau", n)
     tau_e = _joint_cols(result, "tau_e", n)
+    run = _rows(run)
     e_run = normalised_error(result, xi, run)[run]
     rms, rms_parts = rms_normalised(result, e_run)
     t_run, xi_run = t[run], xi[run]
     final = xi_run[t_run >= t_run[-1] - FINAL_WINDOW_S + 0.5 * dt]
-    final_parts = np.max(np.abs(final), axis=0)
+    final_parts = _peak(final)
     u_bound = derive(cfg).u_bound
-    u_peak = np.max(np.abs(u), axis=0)
-    tau_peak = np.max(np.abs(tau), axis=0)
+    u_peak = _peak(u)
+    tau_peak = _peak(tau)
     at_limit = [int(np.count_nonzero(np.abs(u[:, i]) >= T[i])) for i in range(n)]
     qe = _absmax(_joint_cols(result, "qe", n))
     dqe = _absmax(_joint_cols(result, "dqe", n))
     ddqe = _absmax(_joint_cols(result, "ddqe", n))
-    tau_e_peak = np.max(np.abs(tau_e), axis=0)
+    tau_e_peak = _peak(tau_e)
     w = _wearer_joint(cfg)
     ref, t_grow, tau_grow = _error_growth(t_run, xi_run[:, w], tau_e[run, w])
     stale = result.column("stale").astype(np.int64)
@@ -216,10 +249,10 @@ def metrics(result: RunResult, cfg: Config) -> dict:
     # or a recorder's without a plant) has no envelope figures, and says so
     truth = result.truth.ndim == 2 and result.truth.shape[0] > 0
     if truth:
-        q_true = np.stack([result.truth_column(f"q{i + 1}") for i in range(n)], axis=1)
-        dq_true = np.stack([result.truth_column(f"dq{i + 1}") for i in range(n)], axis=1)
-        q_lo, q_hi = np.min(q_true, axis=0), np.max(q_true, axis=0)
-        dq_peak = np.max(np.abs(dq_true), axis=0)
+        q_true = _columns(result.truth, result.truth_fields, [f"q{i + 1}" for i in range(n)])
+        dq_true = _columns(result.truth, result.truth_fields, [f"dq{i + 1}" for i in range(n)])
+        q_lo, q_hi = _by_column(np.min, q_true), _by_column(np.max, q_true)
+        dq_peak = _peak(dq_true)
 
     m.update({
         "error_space": _error_space(name, cfg),

@@ -291,3 +291,29 @@ def test_rms_per_phase_reaches_both_reports(cfg, runs, tmp_path):
         assert doc["table2"]["rms_phases"][name]["transient"]["rms_normalised"] == pytest.approx(m["rms"], rel=1e-12)
     md = (tmp_path / "report.md").read_text()
     assert "RMS (61) over transient 0-2 s" in md and "RMS of the error over growing tau_e 8 s-end" in md
+
+
+def test_fast_column_reductions_equal_numpys_to_the_bit():
+    """metrics' per-column peaks, column views and row slices (the sweep calls metrics once per
+    lane) give what numpy's reductions over axis 0 and boolean indexing give, bit for bit: NaN,
+    signed zeros and infinities included."""
+    rng = np.random.default_rng(7)
+    a = rng.standard_normal((1000, 3))
+    a[5, 0], a[6, 1], a[7, 2], a[8, 2] = np.nan, -0.0, np.inf, -np.inf
+    for x in (a, a[:, :2], np.asfortranarray(a), a[::3], np.zeros((4, 2)) * -1.0):
+        assert report._peak(x).tobytes() == np.max(np.abs(x), axis=0).tobytes()
+        for f in (np.min, np.max):
+            assert report._by_column(f, x).tobytes() == f(x, axis=0).tobytes()
+    fields = ("t", "xi1", "xi2", "u1", "xi3")
+    s = rng.standard_normal((50, len(fields)))
+    view = report._columns(s, fields, ["xi1", "xi2"])
+    assert view.base is s and np.array_equal(view, np.stack([s[:, 1], s[:, 2]], axis=1))
+    assert np.array_equal(report._columns(s, fields, ["xi1", "xi2", "xi3"]), s[:, [1, 2, 4]])
+    block = np.zeros(50, dtype=bool)
+    block[10:40] = True
+    assert report._rows(block) == slice(10, 40)
+    gappy = block.copy()
+    gappy[20] = False
+    for mask in (gappy, np.zeros(50, dtype=bool)):
+        assert report._rows(mask) is mask
+    assert np.array_equal(s[report._rows(block)], s[block])
