@@ -269,6 +269,7 @@ def cmd_simulate(args) -> int:
         raise UsageError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     names = list(NAMES) if args.controller == "all" else [args.controller]
     results = []
+    writing = 0.0                        # seconds spent writing the recordings
     with _StopFlag() as stop:
         for name in names:
             progress = _Progress(f"simulate {name}", args.quiet)
@@ -279,7 +280,9 @@ def cmd_simulate(args) -> int:
             meta = {"controller": name, "config": str(Path(cfg.source).resolve()), "human": spec,
                     "mode": "simulate", "wearer": result.wearer, "dt": cfg.cycle.dt,
                     "interrupted": stop.stopped}
+            t_write = time.perf_counter()
             write_run(run_dir / "run.mcap", result, meta, robot=cfg.robot.name)
+            writing += time.perf_counter() - t_write
             results.append(result)
             if stop.stopped:
                 break
@@ -289,7 +292,8 @@ def cmd_simulate(args) -> int:
         write_figures(results, cfg, out)
     summary = report.write_reports(results, cfg, out, extra={"human": spec, "interrupted": stop.stopped})
     if not args.quiet:
-        print(f"wrote {out}/ (report.md, report.json, figures, recording) in {time.perf_counter() - t0:.1f} s",
+        written = "report.md, report.json" + ("" if args.no_figures else ", figures")
+        print(f"wrote {out}/: the recording in {writing:.1f} s, {written} in {time.perf_counter() - t0:.1f} s",
               file=sys.stderr)
         _print_summary(summary)
     return EXIT_BOUND if any(report.bounds_violated(report.metrics(r, cfg)) for r in results) else EXIT_OK
