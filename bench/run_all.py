@@ -11,7 +11,9 @@ Definitions (all microseconds):
   500 us, per 10 000.
 - loop.compute_p50_us / loop.compute_p99_us: what users get: the live loop's own figure in the
   realtime run below, from the cycle's frames complete to its commands on the bus (Cycle.update
-  and the send), as the loop's statistics measure it.
+  and the send), as the loop's statistics measure it; loop.compute_update_* and
+  loop.compute_send_* are its two parts (the send: the bus's system call, on udp_loopback a
+  multicast datagram delivered to every member socket).
 - compute: one cycle of the controller (frames in decoded, EMG pipeline, impedance filter, law,
   clamp, frames out encoded), in-process without a bus, back to back (the isolated figure), and
   compute.after_sleep: the same with a 0.7 ms sleep before each update, as the live loop sleeps
@@ -115,7 +117,8 @@ def realtime_run(seconds: float, config: str | None = None) -> dict:
             "cpu_percent": loop.get("cpu_percent"), "overruns": loop.get("overruns"), "skipped": loop.get("skipped"),
             "overruns_after_cycle": loop.get("overruns_after_cycle"),
             "stale_cycles": loop.get("stale_cycles"), "realtime": loop.get("realtime"),
-            "compute_us": loop.get("compute_us"),
+            "compute_us": loop.get("compute_us"), "compute_update_us": loop.get("compute_update_us"),
+            "compute_send_us": loop.get("compute_send_us"),
             "latency_p50_us": parts["total"]["p50_us"], "latency_p99_us": parts["total"]["p99_us"],
             "latency_parts": {name: parts[name] for name in ("answers", "compute", "delivery")},
             "put_p99_us": (loop.get("publish") or {}).get("p99_us"), "put_max_us": (loop.get("publish") or {}).get("max_us"),
@@ -219,6 +222,11 @@ def main(argv=None) -> int:
         "loop.sched_fifo": (rt.get("realtime") or {}).get("sched_fifo"),
         "loop.compute_p50_us": (rt.get("compute_us") or {}).get("p50"),
         "loop.compute_p99_us": (rt.get("compute_us") or {}).get("p99"),
+        # its two parts: Cycle.update, and the send of the commands (the bus's system call)
+        "loop.compute_update_p50_us": (rt.get("compute_update_us") or {}).get("p50"),
+        "loop.compute_update_p99_us": (rt.get("compute_update_us") or {}).get("p99"),
+        "loop.compute_send_p50_us": (rt.get("compute_send_us") or {}).get("p50"),
+        "loop.compute_send_p99_us": (rt.get("compute_send_us") or {}).get("p99"),
         "compute.p50_us": cp["p50_us"], "compute.p99_us": cp["p99_us"], "compute.max_us": cp["max_us"],
         "compute.after_sleep_p50_us": cp_sleep["p50_us"], "compute.after_sleep_p99_us": cp_sleep["p99_us"],
         "latency.p50_us": rt.get("latency_p50_us"), "latency.p99_us": rt.get("latency_p99_us"),
@@ -237,6 +245,8 @@ def main(argv=None) -> int:
         "models.exo4dof_cycle": models.get("exo4dof_cycle"),
         "exo4dof.loop.compute_p50_us": (rt4.get("compute_us") or {}).get("p50"),
         "exo4dof.loop.compute_p99_us": (rt4.get("compute_us") or {}).get("p99"),
+        "exo4dof.loop.compute_update_p99_us": (rt4.get("compute_update_us") or {}).get("p99"),
+        "exo4dof.loop.compute_send_p99_us": (rt4.get("compute_send_us") or {}).get("p99"),
         "exo4dof.loop.p99_jitter_us": rt4.get("p99_jitter_us"), "exo4dof.loop.overruns": rt4.get("overruns"),
         "exo4dof.loop.stale_cycles": rt4.get("stale_cycles"), "exo4dof.error": rt4.get("error"),
         "meta.long": args.long, "meta.seconds": round(time.monotonic() - t_all, 1),

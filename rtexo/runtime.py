@@ -60,6 +60,10 @@ class LoopStats:
         self.period = array("d")
         self.latency = array("d")
         self.compute = array("d")
+        # the two parts of compute in realtime: Cycle.update (frames read, the law, frames
+        # written) and the send of its frames (the bus's system call), to tell them apart
+        self.update = array("d")
+        self.send = array("d")
         self.window = Window()
         self.overruns = self.skipped = self.stale = 0
         # overruns the loop caused itself: the previous cycle's work after its commands
@@ -100,6 +104,7 @@ class LoopStats:
         late = sum(1 for v in self.latency if v > 500e-6)
         return {"cycles": self.cycles, "period_us": us(_summary(list(self.period))),
                 "latency_us": us(_summary(list(self.latency))), "compute_us": us(_summary(list(self.compute))),
+                "compute_update_us": us(_summary(list(self.update))), "compute_send_us": us(_summary(list(self.send))),
                 "overruns": self.overruns, "overruns_after_cycle": self.overruns_after_cycle,
                 "skipped": self.skipped, "stale_cycles": self.stale, "late_500us": late}
 
@@ -341,12 +346,15 @@ class ControllerLoop:
                     tx.wait(left)
             c0 = clock()
             frames = cycle.update(k)
+            cu = clock()
             tx.send_many(frames)
             c1 = clock()                      # compute: frames in -> commands on the bus
             sample = cycle.sample()
             if timed:
                 stats.answers_t.append(c0)
                 stats.commands_t.append(c1)
+                stats.update.append(cu - c0)
+                stats.send.append(c1 - cu)
             if self._after_cycle(sample, frames, n_in, period, late, c1 - c0):
                 return k
             commands_out, ended = c1, clock()

@@ -104,6 +104,12 @@ def test_three_seconds_at_1khz(tmp_path):
     assert abs(stats["period_us"]["mean"] - expected) <= 0.005 * expected, \
         f"expected a mean period of {expected:.2f} us, got {stats['period_us']['mean']:.2f} us"
     assert cycles + skipped >= 3000, f"expected >= 3000 cycles run or skipped, got {cycles} + {skipped}"
+    # compute's two parts, Cycle.update and the send, are measured apart: each within the whole
+    comp, upd, send = stats["compute_us"], stats["compute_update_us"], stats["compute_send_us"]
+    assert 0 < upd["min"] and 0 < send["min"] and upd["max"] <= comp["max"] and send["max"] <= comp["max"], \
+        f"expected the update {upd} and the send {send} within compute {comp}"
+    assert upd["mean"] + send["mean"] == pytest.approx(comp["mean"], rel=0.02), \
+        f"expected the parts' means to add up to compute's: {upd['mean']} + {send['mean']} vs {comp['mean']}"
     # the stall log: one line per overrun of the controller's loop (each skipped at least a
     # cycle), and the plant's own line for the 50 ms it was frozen
     assert len(own) == overruns and overruns <= skipped, \
