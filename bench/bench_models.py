@@ -8,7 +8,10 @@ paper arm, the URDF of the same arm and the 4-DOF exoskeleton through pinocchio.
   inverse_dynamics, (22)) and the plant's one RK4 step (four forward_dynamics), median and p99 in
   us, as they run in the loop (``sim_plant.arm.Arm``, ``rtexo.controllers.jsic``).
 - ``simulate_36s``: wall seconds of ``rtexo.simulate`` of config/paper.yaml (36 s, JS-IC) with the
-  closed form and with ``robot.model: {kind: urdf, path: paper2dof.urdf}``, and their ratio.
+  closed form and with ``robot.model: {kind: urdf, path: paper2dof.urdf}``, and their ratio:
+  three rounds, the two alternating so that a slow minute of a shared host falls on both; the
+  medians (one run of each swung the ratio between 1.25 and 1.48 on this host), each round's
+  seconds in ``rounds``.
 - ``exo4dof_cycle``: one controller cycle of config/exo4dof.yaml in-process (frames decoded, EMG,
   impedance filter, JS-IC through pinocchio, clamp, frames encoded), p50 / p99 / max in us.
 
@@ -118,7 +121,7 @@ def per_cycle(model, cycles: int, seed: int = 2) -> dict:
     return {"controller_jsic_update": _summary(law_ns), "plant_rk4_step": _summary(arm_ns)}
 
 
-def simulate_36s() -> dict:
+def simulate_36s(rounds: int = 3) -> dict:
     import copy
     from rtexo.config import config_from_dict, load_config, read_yaml
     from rtexo.simulate import simulate
@@ -127,9 +130,14 @@ def simulate_36s() -> dict:
     urdf["robot"]["model"] = {"kind": "urdf", "path": "paper2dof.urdf"}
     runs = {"closed_form_2dof": load_config(ROOT / "config/paper.yaml"),
             "urdf_2dof": config_from_dict(urdf, "paper.yaml with the URDF")}
+    seconds: dict = {name: [] for name in runs}
     with contextlib.redirect_stdout(sys.stderr):             # the boot's log lines: not the JSON
-        out = {name: round(simulate(cfg, "jsic").wall_seconds, 2) for name, cfg in runs.items()}
-    out["urdf_over_closed_form"] = round(out["urdf_2dof"] / out["closed_form_2dof"], 3)
+        for _ in range(rounds):
+            for name, cfg in runs.items():
+                seconds[name].append(simulate(cfg, "jsic").wall_seconds)
+    out: dict = {name: round(float(np.median(s)), 2) for name, s in seconds.items()}
+    out["urdf_over_closed_form"] = round(float(np.median(seconds["urdf_2dof"]) / np.median(seconds["closed_form_2dof"])), 3)
+    out["rounds"] = {name: [round(x, 2) for x in s] for name, s in seconds.items()}
     return out
 
 
