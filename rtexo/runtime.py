@@ -60,10 +60,6 @@ class LoopStats:
         self.period = array("d")
         self.latency = array("d")
         self.compute = array("d")
-        # the two parts of compute in realtime: Cycle.update (frames read, the law, frames
-        # written) and the send of its frames (the bus's system call), to tell them apart
-        self.update = array("d")
-        self.send = array("d")
         self.window = Window()
         self.overruns = self.skipped = self.stale = 0
         # overruns the loop caused itself: the previous cycle's work after its commands
@@ -74,8 +70,9 @@ class LoopStats:
         self.cycles = 0
         self.sync_k = array("q")          # cycle and monotonic time of every SYNC sent (latency),
         self.sync_t = array("d")          # of its answers complete (or the collect window closed)
-        self.answers_t = array("d")       # and of its commands sent
-        self.commands_t = array("d")
+        self.answers_t = array("d")       # and of its commands sent; between the two, when
+        self.updated_t = array("d")       # Cycle.update returned (compute's parts: the update
+        self.commands_t = array("d")      # and the send of its frames, the bus's system call)
 
     def add(self, period: float | None, latency: float, compute: float) -> None:
         self.cycles += 1
@@ -104,7 +101,8 @@ class LoopStats:
         late = sum(1 for v in self.latency if v > 500e-6)
         return {"cycles": self.cycles, "period_us": us(_summary(list(self.period))),
                 "latency_us": us(_summary(list(self.latency))), "compute_us": us(_summary(list(self.compute))),
-                "compute_update_us": us(_summary(list(self.update))), "compute_send_us": us(_summary(list(self.send))),
+                "compute_update_us": us(_summary([u - a for a, u in zip(self.answers_t, self.updated_t)])),
+                "compute_send_us": us(_summary([c - u for u, c in zip(self.updated_t, self.commands_t)])),
                 "overruns": self.overruns, "overruns_after_cycle": self.overruns_after_cycle,
                 "skipped": self.skipped, "stale_cycles": self.stale, "late_500us": late}
 
@@ -352,9 +350,8 @@ class ControllerLoop:
             sample = cycle.sample()
             if timed:
                 stats.answers_t.append(c0)
+                stats.updated_t.append(cu)
                 stats.commands_t.append(c1)
-                stats.update.append(cu - c0)
-                stats.send.append(c1 - cu)
             if self._after_cycle(sample, frames, n_in, period, late, c1 - c0):
                 return k
             commands_out, ended = c1, clock()
