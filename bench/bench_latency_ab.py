@@ -45,6 +45,24 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--anchor-duration", type=float, default=8.0)
     args = ap.parse_args(argv)
+    print(json.dumps(run(args.rounds, args.duration, args.anchor_duration), indent=2))
+    return 0
+
+
+def summary(result: dict) -> dict:
+    """The figures bench/run_all.py keeps: each tree's medians and the p99 ratio now / before."""
+    now, before = result["median"]["now"], result["median"]["before"]
+    out = {"latency_ab.before_commit": result["before_commit"], "latency_ab.rounds": len(result["runs"]["now"])}
+    for name, med in (("now", now), ("before", before)):
+        out[f"latency_ab.{name}_p50_us"] = med["latency.p50_us"]
+        out[f"latency_ab.{name}_p99_us"] = med["latency.p99_us"]
+        out[f"latency_ab.{name}_anchor_spin_p99_us"] = med["latency.anchor_spin_p99_us"]
+    out["latency_ab.p99_ratio_now_to_before"] = round(now["latency.p99_us"] / before["latency.p99_us"], 3)
+    return out
+
+
+def run(rounds: int, duration: float, anchor_duration: float) -> dict:
+    args = argparse.Namespace(rounds=rounds, duration=duration, anchor_duration=anchor_duration)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         old = tmp / "before"
@@ -66,8 +84,7 @@ def main(argv=None) -> int:
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], capture_output=True)
     med = {name: {k: statistics.median(r[k] for r in rs) for k in KEYS} for name, rs in runs.items()}
-    print(json.dumps({"before_commit": BEFORE, "median": med, "runs": runs}, indent=2))
-    return 0
+    return {"before_commit": BEFORE, "median": med, "runs": runs}
 
 
 if __name__ == "__main__":

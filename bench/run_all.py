@@ -2,7 +2,7 @@
 cyclictest for the loop's wake-up jitter, a no-work echo for the sense -> actuate latency, a
 naive numpy loop for the simulation speed. Writes bench/results.json and bench/results.md.
 
-    make bench            # about 6 minutes
+    make bench            # about 8 minutes
     make bench-long       # the same with 10-minute realtime runs
 
 Definitions (all microseconds):
@@ -22,6 +22,9 @@ Definitions (all microseconds):
 - latency: SYNC(k) sent by the controller -> torque command for k received by the plant;
   latency.parts splits it (bench_latency.split); anchors: the no-work echo sleeping in select()
   and polling under SCHED_FIFO (rtexo's own setting, docs/timing.md "Polling").
+- latency_ab: the same sense -> actuate (bench/bench_latency.py) of this checkout and of the last
+  commit before standard CANopen (bench/bench_latency_ab.py), alternating in 2 rounds each, each
+  round beside its own polling echo; medians, and the p99 ratio now / before (issue 10).
 - telemetry.put_p99_us: zenoh put() of a state batch, inside the loop.
 - exo4dof.loop.compute_p50/p99_us: the live loop's compute of config/exo4dof.yaml (4 drives,
   3 muscles, pinocchio's model, 500 Hz) in a 10 s realtime run of its own.
@@ -207,6 +210,14 @@ def main(argv=None) -> int:
         # pilot run is a fixed cost that fewer runs would overweight)
         bench_sweep.main(["--runs", "1000", "--process-runs", "2", "--serial-runs", "1"])
     sweep = json.loads(buf.getvalue())
+    print("bench: sense -> actuate against the pre-CANopen code, 2 x 2 alternating rounds of 15 s ...",
+          file=sys.stderr, flush=True)
+    import bench_latency_ab
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            ab = bench_latency_ab.summary(bench_latency_ab.run(2, 15.0, 6.0))
+    except (Exception, SystemExit) as exc:     # noqa: BLE001 - e.g. a clone without the history
+        ab = {"latency_ab.error": f"{type(exc).__name__}: {exc}"}
     from rtexo.busload import load_percent
     from rtexo.config import load_config
     results = {
@@ -233,6 +244,7 @@ def main(argv=None) -> int:
         "latency.anchor_p50_us": an["p50_us"], "latency.anchor_p99_us": an["p99_us"],
         "latency.anchor_spin_p50_us": an_spin["p50_us"], "latency.anchor_spin_p99_us": an_spin["p99_us"],
         "latency.parts": rt.get("latency_parts"),
+        **ab,
         "loop.overruns_after_cycle": rt.get("overruns_after_cycle"),
         **{k: v for k, v in sim.items() if k.startswith("simulate.") and k != "simulate.runs"
            and k != "simulate.end_to_end_runs"},

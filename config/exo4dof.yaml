@@ -161,6 +161,7 @@ plant:
   initial_dq: [0.0, 0.0, 0.0, 0.0]
   substeps: 1
   spin_poll: true
+  prepare_answer: true     # the next SYNC's answer made once the commands are in (config/paper.yaml)
   drives:
     command_timeout_s: 0.1
     quick_stop_damping: [50.0, 50.0, 15.0, 15.0]   # Nm s/rad, bounded by T_i

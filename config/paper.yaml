@@ -136,6 +136,11 @@ plant:
   # and from its answer until the commands are in): real drives answer in hardware, not after an
   # OS wake-up. Realtime mode under SCHED_FIFO only; ~30 % of a core (docs/timing.md)
   spin_poll: true
+  # sim-plant makes its answer to the next SYNC as soon as the cycle's commands are in, and sends
+  # it the moment that SYNC comes (real drives answer from hardware); anything else that comes
+  # first (a TIME, a late command, an SDO, a SYNC counter that jumped) puts the plant's state back
+  # and it answers at the SYNC, so the run is the same bit for bit either way (docs/timing.md)
+  prepare_answer: true
   # The emulated CiA 402 drives' own protections
   drives:
     command_timeout_s: 0.1         # no torque command for this long in Operation Enabled -> EMCY 0x8250

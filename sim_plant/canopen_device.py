@@ -705,6 +705,48 @@ class CanopenDevice:
         out, self._out = self._out, []
         return out
 
+    def time_names_counted_cycle(self) -> bool:
+        """After a TIME that came once this device had counted its SYNC (PlantNode's prepared
+        answer): True when it names the cycle counted (it is then dropped, as consumed by that
+        SYNC), or names none (no 0x1006 or epoch); False when it names another."""
+        if self._next_cycle is None:
+            return True
+        if self._next_cycle != self.cycle:
+            return False
+        self._next_cycle = None
+        return True
+
+    # -- a state to go back to (sim_plant/node.py, PlantNode.prepare) ---------------------------
+    # What a device's time and SYNC change: its attributes, the object values, the active errors,
+    # the frames not yet drained, each TPDO's schedule, each RPDO's pending values and each
+    # heartbeat consumer's watch. The rest (the dictionary's description, the codecs, the mapping
+    # and the SDO server) changes only through frames, which a snapshot's holder never hands the
+    # device before restoring or dropping it. tests/test_plant_prepare.py holds this list to the
+    # device's mutable attributes.
+    SNAPSHOT_CONTAINERS = ("_values", "_errors", "_out", "_tpdos", "_rpdos", "_consumers")
+
+    def snapshot(self) -> tuple:
+        """-> what ``restore`` puts back."""
+        return (self.__dict__.copy(), self._values.copy(), self._errors.copy(), self._out.copy(),
+                [(t.countdown, t.last, t.allowed_at, t.event_at) for t in self._tpdos],
+                [r.pending for r in self._rpdos],
+                [(c, c.last_us, c.lost) for c in self._consumers.values()])
+
+    def restore(self, snap: tuple) -> None:
+        attrs, values, errors, out, tpdos, rpdos, consumers = snap
+        self.__dict__.clear()
+        self.__dict__.update(attrs)
+        for live, saved in ((self._values, values), (self._errors, errors)):
+            live.clear()          # in place: the TPDOs' getters hold the values' dict itself
+            live.update(saved)
+        self._out = out
+        for t, (countdown, last, allowed_at, event_at) in zip(self._tpdos, tpdos):
+            t.countdown, t.last, t.allowed_at, t.event_at = countdown, last, allowed_at, event_at
+        for r, pending in zip(self._rpdos, rpdos):
+            r.pending = pending
+        for c, last_us, lost in consumers:
+            c.last_us, c.lost = last_us, lost
+
     # -- EMCY (CiA 301 7.2.7) -----------------------------------------------------------------------
     def _error_register(self) -> int:
         register = 0

@@ -231,6 +231,7 @@ def cmd_run(args) -> int:
     rt = configure_realtime(cfg.replace(timing=msgspec.structs.replace(
         cfg.timing, sched_fifo_priority=max(0, cfg.timing.sched_fifo_priority - 1), mlockall=False)), log)
     service.spin = bool(pc.plant.spin_poll and rt["sched_fifo"] and args.mode == "realtime")
+    service.prepare = pc.plant.prepare_answer
     logger.log(NOTICE, f"ready on {interface}:{channel} ({spec}; drives {', '.join(str(n) for n in plant.drive_nodes)}"
                + (f", EMG node {plant.emg_node})" if plant.emg_node is not None else ")")
                + (f", faults {args.faults}" if args.faults else "")
@@ -259,7 +260,8 @@ def cmd_run(args) -> int:
         np.save(args.latency, np.c_[np.frombuffer(service.cmd_k, dtype=np.int64).astype(float),
                                     np.frombuffer(service.cmd_t, dtype=np.float64)])
     notifier.close()
-    logger.info(f"stopped after {service.syncs} SYNCs, {service.frames_in} frames in, {transport.frames_out} out; "
+    logger.info(f"stopped after {service.syncs} SYNCs ({service.prepared_answers} answered as prepared), "
+                f"{service.frames_in} frames in, {transport.frames_out} out; "
                 f"longest stall {1000 * service.longest_stall_s:.1f} ms ({service.stalls_10ms} over 10 ms)")
     from rtexo import background
     background.drain()

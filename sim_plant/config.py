@@ -53,6 +53,7 @@ class PlantSection(Section):
     theta: tuple[Number, ...] | None = None
     model: RobotModel | None = None
     spin_poll: bool = True    # busy-poll the bus while frames are due (realtime, SCHED_FIFO only)
+    prepare_answer: bool = True   # make the next SYNC's answer once the commands are in (PlantNode.prepare)
 
 
 class PlantConfig:

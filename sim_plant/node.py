@@ -101,6 +101,9 @@ class PlantNode:
         # torques, the wearer's torque and the truth are settled before anything else happens
         self._unsettled = False
         self._truth_due = False
+        # the answer to the SYNC expected next, made ahead of it (prepare): (counter, frames, the
+        # state to go back to when something else comes first)
+        self._prepared: tuple | None = None
 
     # -- frames in --------------------------------------------------------------------------
     def boot(self):
@@ -113,6 +116,13 @@ class PlantNode:
     def on_frame(self, can_id: int, data: bytes):
         """One frame from the bus -> the frames the devices answer (a SYNC: the cycle's TPDOs).
         A frame goes to the devices that consume its identifier (CanopenDevice.consumes)."""
+        if self._prepared is not None:
+            if can_id == cia301.TIME_ID:
+                out = self._time_while_prepared(data)
+                if out is not None:
+                    return out
+            else:
+                self.discard_prepared()
         if can_id == cia301.SYNC_ID:
             counter = cia301.decode_sync(data)
             if counter is None:
@@ -123,15 +133,36 @@ class PlantNode:
             self._settle()
         if can_id == cia301.TIME_ID:
             self._on_time(data)
+        out = []
+        for dev in self._consumers_of(can_id):
+            out += dev.on_frame(can_id, data)
+        return out
+
+    def _consumers_of(self, can_id: int) -> tuple:
         if ROUTING_EPOCH[0] != self._routes_epoch:
             self._routes = {}
             self._routes_epoch = ROUTING_EPOCH[0]
         devices = self._routes.get(can_id)
         if devices is None:
             devices = self._routes[can_id] = tuple(dev for dev in self.devices if dev.consumes(can_id))
+        return devices
+
+    def _time_while_prepared(self, data: bytes):
+        """A TIME before the SYNC whose answer is prepared (the master sends one before every
+        ``bus.time_every_cycles``-th SYNC). When it names that SYNC's cycle, the one the plant and
+        every device counted, handling it before the answer would have changed nothing in the
+        answer: it is handled now, and what it names is dropped as already counted -> the
+        frames. Otherwise the state is put back (-> None; the caller handles it as usual)."""
+        self._on_time(data)
         out = []
-        for dev in devices:
-            out += dev.on_frame(can_id, data)
+        fits = self._time_k == self.k
+        for dev in self._consumers_of(cia301.TIME_ID):
+            out += dev.on_frame(cia301.TIME_ID, data)
+            fits = fits and dev.time_names_counted_cycle()
+        if not fits or out:
+            self.discard_prepared()
+            return None
+        self._time_k = None
         return out
 
     def _on_time(self, data: bytes) -> None:
@@ -156,6 +187,8 @@ class PlantNode:
     def advance(self) -> None:
         """Integrate [k, k+1] now (after the answer to SYNC(k) went out: the torques the drives
         latched at SYNC(k) and the wearer's are known), and load the next EMG block when due."""
+        if self._prepared is not None:
+            self.discard_prepared()
         if self._unsettled:
             self._settle()
         if self.k is None or self._advanced:
@@ -196,6 +229,8 @@ class PlantNode:
         """The first half of ``on_sync``: the devices' answer to SYNC (-> the frames to send),
         ahead of the cycle's bookkeeping that ``finish_sync`` (or whatever comes next) does, so
         that a service sends the answer first. Either way the results are the same."""
+        if self._prepared is not None:
+            self.discard_prepared()
         if self._unsettled:
             self._settle()
         self._truth_due = False
@@ -224,9 +259,62 @@ class PlantNode:
         self._truth_due = self.aligned
         return frames
 
+    # -- the answer made ahead ------------------------------------------------------------------
+    def prepare(self) -> bool:
+        """Make the answer to the SYNC expected next (the next cycle, its counter one on) now,
+        ahead of it, and keep it with the state it started from: a service calls this once the
+        arm advanced over [k, k+1] (the cycle's commands are in), in the slack before the SYNC,
+        so the answer goes out as soon as that SYNC comes (``take_prepared``), as a real drive's
+        does from hardware, instead of after ~30-70 us of the devices' Python. A TIME naming
+        that cycle leaves it standing (``_time_while_prepared``). If anything else comes first (a
+        late command, an SDO, a TIME naming another cycle, another counter, the plant's own
+        clock), every entry point puts the state back before it handles it
+        (``discard_prepared``), so the plant does exactly what it did without this. -> whether
+        an answer was made (not before the cycle is the master's, nor when the next SYNC starts
+        an EMG block or a TIME is pending)."""
+        if (self._prepared is not None or self.k is None or not self.aligned or not self._advanced
+                or self._unsettled or self._time_k is not None or self.own_clock_cycles
+                or (self.k + 1) // BLOCK != self._block):
+            return False
+        n = self.overflow
+        if n and not self._counter:
+            return False
+        counter = self._counter % n + 1 if n else 0
+        snap = (self.__dict__.copy(), list(self._drive_due), [dev.snapshot() for dev in self.devices])
+        frames = self.answer_sync(counter)
+        self._prepared = (counter, frames, snap)
+        return True
+
+    def take_prepared(self, counter: int):
+        """SYNC with this counter came: the prepared answer if it was for it (-> its frames; the
+        plant is then where ``answer_sync(counter)`` would have left it), else None with the
+        state put back (the caller goes on with ``answer_sync``)."""
+        p = self._prepared
+        if p is None:
+            return None
+        if counter != p[0]:
+            self.discard_prepared()
+            return None
+        self._prepared = None
+        return p[1]
+
+    def discard_prepared(self) -> None:
+        """Put the state back to where ``prepare`` found it."""
+        p, self._prepared = self._prepared, None
+        if p is None:
+            return
+        attrs, drive_due, devices = p[2]
+        self.__dict__.clear()
+        self.__dict__.update(attrs)
+        self._drive_due = drive_due
+        for dev, snap in zip(self.devices, devices):
+            dev.restore(snap)
+
     def finish_sync(self):
         """The second half of ``on_sync``: the torques the drives apply over [k, k+1], the
         wearer's -> the cycle's truth tuple, or None before the cycle is the master's."""
+        if self._prepared is not None:
+            self.discard_prepared()
         if self._unsettled:
             self._settle()
         due, self._truth_due = self._truth_due, False
@@ -344,6 +432,8 @@ class PlantNode:
         """The master is silent (wall clock, no SYNC): the arm and the devices' protections go on.
         -> (frames to send, truth tuples). The virtual cycles count on, so a SYNC that resumes
         later is not counted twice."""
+        if self._prepared is not None:
+            self.discard_prepared()
         frames, truths = [], []
         if self.k is None:
             return frames, truths
@@ -357,6 +447,8 @@ class PlantNode:
 
     # -- frames out -------------------------------------------------------------------------
     def truth(self):
+        if self._prepared is not None:
+            self.discard_prepared()
         if self._unsettled:
             self._settle()
         arm, d = self.arm, self.drives
@@ -365,8 +457,12 @@ class PlantNode:
 
     @property
     def drive_states(self) -> tuple:
+        if self._prepared is not None:
+            self.discard_prepared()
         return tuple(dr.state for dr in self.drives)
 
     @property
     def operational(self) -> bool:
+        if self._prepared is not None:
+            self.discard_prepared()
         return all(dev.nmt_state == cia301.NmtState.OPERATIONAL for dev in self.devices)

@@ -63,6 +63,10 @@ class PlantService:
         # plant.spin_poll); set by the caller once it knows the scheduling it got
         self.spin = False
         self.spin_lead_s = 0.0002
+        # make the answer to the next SYNC once the commands are in (PlantNode.prepare; config
+        # plant.prepare_answer): it goes out as soon as the SYNC comes
+        self.prepare = True
+        self.prepared_answers = 0                 # SYNCs answered with the answer made ahead
 
     def _report_drives(self) -> None:
         now = self.plant.drive_states
@@ -102,6 +106,7 @@ class PlantService:
         sync_rx = 0.0             # when the last SYNC came in
         commanding = False        # the master commanded the last cycle: poll for this one's too
         spin, lead = self.spin, self.spin_lead_s
+        prepare = self.prepare
         while self.stop is None or not self.stop():
             t_wait = clock()
             timeout = 0.002 if advance_by is None else max(0.0, advance_by - t_wait)
@@ -134,9 +139,15 @@ class PlantService:
                         plant.advance()
                         advance_by = None
                     commanding = len(cmds_in) == len(cmd_ids)    # the last cycle's commands all came
-                    # the answer goes out first; the cycle's bookkeeping (the applied and the
-                    # wearer's torques, the truth) is done after it, before anything else
-                    self._send(plant.answer_sync(counter))
+                    # the answer goes out first (made ahead when nothing came between: prepare);
+                    # the cycle's bookkeeping (the applied and the wearer's torques, the truth)
+                    # is done after it, before anything else
+                    frames = plant.take_prepared(counter)
+                    if frames is None:
+                        frames = plant.answer_sync(counter)
+                    else:
+                        self.prepared_answers += 1
+                    self._send(frames)
                     truth = plant.finish_sync()
                     if self.first_sync is None and plant.k is not None:
                         self.first_sync = (time.time_ns(), plant.k, self._network_epoch_us())
@@ -166,9 +177,13 @@ class PlantService:
                         if advance_by is not None and len(cmds_in) == len(cmd_ids):
                             plant.advance()
                             advance_by = None
+                            if prepare:
+                                plant.prepare()
             if advance_by is not None and clock() >= advance_by:
                 plant.advance()
                 advance_by = None
+                if prepare:
+                    plant.prepare()
             if advance_by is None and pending is not None:
                 if sink is not None:           # in the slack: the commands are in, the arm advanced
                     sink(pending)
