@@ -224,8 +224,9 @@ def cmd_run(args) -> int:
             watchdog.tick(now)
             if now >= status_due[0]:            # once a second: what `systemctl status` shows
                 status_due[0] = now + 1.0
+                states = plant.drive_states           # (first: the plant's state, not a prepared answer's)
                 notifier.status((f"{service.syncs} SYNCs, cycle {plant.k}" if service.syncs else "waiting for SYNC")
-                                + "; drives " + " ".join(DriveState(s).name for s in plant.drive_states))
+                                + "; drives " + " ".join(DriveState(s).name for s in states))
         service.tick = tick
     # the plant stands in for hardware: give it the realtime treatment too, one priority below
     rt = configure_realtime(cfg.replace(timing=msgspec.structs.replace(

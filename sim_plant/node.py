@@ -102,12 +102,14 @@ class PlantNode:
         self._unsettled = False
         self._truth_due = False
         # the answer to the SYNC expected next, made ahead of it (prepare): (counter, frames, the
-        # state to go back to when something else comes first)
+        # state to go back to when something else comes first, the TIMEs taken while it stood)
         self._prepared: tuple | None = None
 
     # -- frames in --------------------------------------------------------------------------
     def boot(self):
         """Power on: every device initialises and sends its boot-up message (CiA 301)."""
+        if self._prepared is not None:
+            self.discard_prepared()
         out = []
         for dev in self.devices:
             out += dev.power_on()
@@ -151,8 +153,10 @@ class PlantNode:
         """A TIME before the SYNC whose answer is prepared (the master sends one before every
         ``bus.time_every_cycles``-th SYNC). When it names that SYNC's cycle, the one the plant and
         every device counted, handling it before the answer would have changed nothing in the
-        answer: it is handled now, and what it names is dropped as already counted -> the
-        frames. Otherwise the state is put back (-> None; the caller handles it as usual)."""
+        answer: it is handled now, what it names is dropped as already counted, and it is kept
+        with the answer, so that a later ``discard_prepared`` hands it over again as it came
+        -> the frames. Otherwise the state is put back (-> None; the caller handles it as
+        usual)."""
         self._on_time(data)
         out = []
         fits = self._time_k == self.k
@@ -163,6 +167,8 @@ class PlantNode:
             self.discard_prepared()
             return None
         self._time_k = None
+        p = self._prepared
+        self._prepared = (*p[:3], p[3] + (data,))
         return out
 
     def _on_time(self, data: bytes) -> None:
@@ -282,7 +288,7 @@ class PlantNode:
         counter = self._counter % n + 1 if n else 0
         snap = (self.__dict__.copy(), list(self._drive_due), [dev.snapshot() for dev in self.devices])
         frames = self.answer_sync(counter)
-        self._prepared = (counter, frames, snap)
+        self._prepared = (counter, frames, snap, ())
         return True
 
     def take_prepared(self, counter: int):
@@ -299,7 +305,8 @@ class PlantNode:
         return p[1]
 
     def discard_prepared(self) -> None:
-        """Put the state back to where ``prepare`` found it."""
+        """Put the state back to where ``prepare`` found it, then hand over the TIMEs that came
+        since as they came (as if the answer had never been made; a TIME sends nothing)."""
         p, self._prepared = self._prepared, None
         if p is None:
             return
@@ -309,6 +316,8 @@ class PlantNode:
         self._drive_due = drive_due
         for dev, snap in zip(self.devices, devices):
             dev.restore(snap)
+        for data in p[3]:
+            self.on_frame(cia301.TIME_ID, data)
 
     def finish_sync(self):
         """The second half of ``on_sync``: the torques the drives apply over [k, k+1], the

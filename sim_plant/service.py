@@ -192,6 +192,7 @@ class PlantService:
                 now = clock()
                 if now - last_sync > self.silence_s:
                     if free_from is None:
+                        plant.discard_prepared()      # the SYNC it was made for did not come
                         free_from = last_sync + dt
                         self.logger.warning(f"no SYNC for {1000 * (now - last_sync):.0f} ms: the plant runs on "
                                             "its own clock", extra={"k": plant.k})

@@ -1,9 +1,10 @@
 """The plant's answer made ahead of its SYNC (sim_plant/node.py, PlantNode.prepare): a plant that
 prepares every answer once the commands are in, the way sim-plant's service does, sends the same
 frames and the same truth as one that answers at the SYNC, cycle for cycle and bit for bit,
-with the TIME before every 100th SYNC taken as it comes, and also when something else comes
-between (a late command, an SDO request, a SYNC counter
-that jumped, the plant's own clock, a drive fault, an EMG block boundary); and a device's
+with the TIME before every 100th SYNC taken as it comes (and handed over again when what comes
+after it puts the answer back: a lost SYNC, an SDO request, a TIME it cannot read), and also when
+something else comes between (a late command, an SDO request, a SYNC counter
+that jumped, the plant's own clock, a drive fault, an EMG block boundary, a power-on); and a device's
 snapshot covers every attribute that its time or a SYNC can change."""
 from __future__ import annotations
 
@@ -77,8 +78,15 @@ def test_prepared_answers_are_the_answers():
         if k % 389 == 200:                         # a SYNC counter that jumped: the master skipped one
             k += 1
             sync_frames = ctrl.sync(k)
+        seq = between + sync_frames
+        if sync_frames[0][0] == cia301.TIME_ID:      # every 100th cycle: TIME, then SYNC, and after it
+            time_frame, sync_frame = sync_frames
+            seq = between + [[time_frame],                                      # the SYNC lost
+                             [time_frame, sdo, sync_frame],                     # an SDO request
+                             [time_frame, (cia301.TIME_ID, b"\x00"), sync_frame],  # a TIME it cannot read
+                             sync_frames][k // 100 % 4]
         frames_a, frames_b = [], []
-        for can_id, data in between + sync_frames:
+        for can_id, data in seq:
             if can_id == cia301.SYNC_ID:
                 counter = cia301.decode_sync(data)
                 frames_a += plain.answer_sync(counter)
@@ -124,16 +132,29 @@ def test_prepared_answers_are_the_answers():
         assert _fingerprint(dev) != before
         dev.restore(snap)
         assert _fingerprint(dev) == before
+    ahead.discard_prepared()
+    plain.discard_prepared()
+    assert ahead.prepare()                         # a power-on over a prepared answer
+    assert plain.boot() == ahead.boot()
+    assert _same_state(plain, ahead)
 
 
 def _same_state(a: PlantNode, b: PlantNode) -> bool:
     if (a.k, a.arm.q, a.arm.dq, a.tau_e, a._applied) != (b.k, b.arm.q, b.arm.dq, b.tau_e, b._applied):
         return False
+    if _scalars(a) != _scalars(b):
+        return False
     for da, db in zip(a.devices, b.devices):
-        if (da._values, da._errors, da.now_us, da.nmt_state, da.cycle) != (db._values, db._errors, db.now_us,
-                                                                        db.nmt_state, db.cycle):
+        if (da._values, da._errors, _scalars(da)) != (db._values, db._errors, _scalars(db)):
             return False
     return True
+
+
+def _scalars(obj) -> dict:
+    """The attributes that are plain values (numbers, states, None, tuples of them)."""
+    plain = (int, float, str, bool, bytes, type(None))
+    return {k: v for k, v in vars(obj).items()
+            if isinstance(v, plain) or (isinstance(v, tuple) and all(isinstance(x, plain) for x in v))}
 
 
 # The attributes a device's time and SYNC may change are in the snapshot; the other mutable ones
