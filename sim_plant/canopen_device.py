@@ -705,6 +705,12 @@ class CanopenDevice:
         out, self._out = self._out, []
         return out
 
+    def reads_as_time(self, cob_id: int) -> bool:
+        """A frame with this identifier reaches the TIME consumer and nothing else (``on_frame``
+        tries SYNC, the RPDOs, NMT and SDO first: an RPDO configured on 0x100 takes a TIME)."""
+        return (cob_id == self._time_cob and cob_id != self._sync_cob and cob_id not in self._rpdo_by_cob
+                and cob_id != c3.NMT_ID and cob_id != c3.sdo_rx_id(self.node_id))
+
     def time_names_counted_cycle(self) -> bool:
         """After a TIME that came once this device had counted its SYNC (PlantNode's prepared
         answer): True when it names the cycle counted (it is then dropped, as consumed by that

@@ -156,11 +156,16 @@ class PlantNode:
         answer: it is handled now, what it names is dropped as already counted, and it is kept
         with the answer, so that a later ``discard_prepared`` hands it over again as it came
         -> the frames. Otherwise the state is put back (-> None; the caller handles it as
-        usual)."""
+        usual). Only when every device that consumes the identifier reads it as a TIME (an RPDO
+        configured on 0x100 applies at the SYNC the answer already passed)."""
+        devices = self._consumers_of(cia301.TIME_ID)
+        if not all(dev.reads_as_time(cia301.TIME_ID) for dev in devices):
+            self.discard_prepared()
+            return None
         self._on_time(data)
         out = []
         fits = self._time_k == self.k
-        for dev in self._consumers_of(cia301.TIME_ID):
+        for dev in devices:
             out += dev.on_frame(cia301.TIME_ID, data)
             fits = fits and dev.time_names_counted_cycle()
         if not fits or out:

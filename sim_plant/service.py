@@ -217,6 +217,8 @@ class PlantService:
                     self.stall_log.flush()
             if self.tick is not None:
                 self.tick(clock())
+                if prepare:
+                    plant.prepare()   # the status line read the plant's state, which put a prepared answer back
         if pending is not None and sink is not None:
             sink(pending)
         self.stall_log.flush()

@@ -176,3 +176,52 @@ def _fingerprint(dev) -> tuple:
     return (dict(vars(dev)) | {"_values": dict(dev._values), "_errors": dict(dev._errors), "_out": list(dev._out)},
             [(t.countdown, t.last, t.allowed_at, t.event_at) for t in dev._tpdos],
             [r.pending for r in dev._rpdos], [(c.last_us, c.lost) for c in dev._consumers.values()])
+
+
+def _sdo_write(node: int, index: int, sub: int, value: int, size: int):
+    return (cia301.sdo_rx_id(node), bytes([{1: 0x2F, 2: 0x2B, 4: 0x23}[size], index & 0xFF, index >> 8, sub])
+            + value.to_bytes(4, "little"))
+
+
+def test_a_time_that_a_device_takes_as_an_rpdo_puts_the_answer_back():
+    """An RPDO that a master configured on 0x100 (not a restricted identifier) with the length of a
+    TIME takes every TIME as its data, applied at the next SYNC: a prepared answer, which already
+    passed that SYNC, must not stand (found by review: the torque was applied a cycle late)."""
+    cfg, plain, ahead = _plants()
+    ctrl = Cycle(cfg, "jsic")
+    bus = TeeBus(plain, ahead)
+    ctrl.boot(bus, time.time_ns(), log=lambda line: None)
+    for can_id, data in bus.recv_frames():
+        ctrl.receive(can_id, data)
+    bus.shutdown()
+    n = plain.drive_nodes[0]
+    # drive 1, pre-operational for a moment: RPDO2 maps 0x6071 three times (6 bytes) on 0x100
+    setup = [(cia301.NMT_ID, bytes([0x80, n])), *(_sdo_write(n, 0x1601, i, 0x60710010, 4) for i in (1, 2, 3)),
+             _sdo_write(n, 0x1601, 0, 3, 1), _sdo_write(n, 0x1401, 1, 0x100, 4), (cia301.NMT_ID, bytes([0x01, n]))]
+    times = 0
+    for k in range(700):
+        seq = (setup if k == 450 else []) + ctrl.sync(k)
+        frames_a, frames_b = [], []
+        for can_id, data in seq:
+            if can_id == cia301.SYNC_ID:
+                counter = cia301.decode_sync(data)
+                frames_a += plain.answer_sync(counter)
+                got = ahead.take_prepared(counter)
+                frames_b += got if got is not None else ahead.answer_sync(counter)
+                assert plain.finish_sync() == ahead.finish_sync(), k
+            else:
+                if can_id == cia301.TIME_ID and k > 450:
+                    times += ahead._prepared is not None
+                frames_a += plain.on_frame(can_id, data)
+                frames_b += ahead.on_frame(can_id, data)
+        assert frames_a == frames_b, f"cycle {k}"
+        for can_id, data in frames_a:
+            ctrl.receive(can_id, data)
+        for can_id, data in ctrl.update(k):
+            assert plain.on_frame(can_id, data) == ahead.on_frame(can_id, data)
+        plain.advance()
+        ahead.advance()
+        ahead.prepare()
+    assert plain.drives[0].reads_as_time(cia301.TIME_ID) is False
+    assert times >= 2, "no TIME came over a prepared answer after the RPDO moved to 0x100"
+    assert plain.truth() == ahead.truth() and _same_state(plain, ahead)
