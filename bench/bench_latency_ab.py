@@ -62,7 +62,6 @@ def summary(result: dict) -> dict:
 
 
 def run(rounds: int, duration: float, anchor_duration: float) -> dict:
-    args = argparse.Namespace(rounds=rounds, duration=duration, anchor_duration=anchor_duration)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         old = tmp / "before"
@@ -76,11 +75,11 @@ def run(rounds: int, duration: float, anchor_duration: float) -> dict:
                                  ("rtexo_tools", "tools")):
                 (path / name).symlink_to(old / target)
             runs = {"now": [], "before": []}
-            for i in range(args.rounds):
+            for i in range(rounds):
                 for name, tree, pp in (("now", ROOT, ROOT), ("before", old, path)):
-                    print(f"bench: sense -> actuate, {name}, round {i + 1} of {args.rounds} ...", file=sys.stderr,
+                    print(f"bench: sense -> actuate, {name}, round {i + 1} of {rounds} ...", file=sys.stderr,
                           flush=True)
-                    runs[name].append(_run(tree, pp, args.duration, args.anchor_duration))
+                    runs[name].append(_run(tree, pp, duration, anchor_duration))
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], capture_output=True)
     med = {name: {k: statistics.median(r[k] for r in rs) for k in KEYS} for name, rs in runs.items()}

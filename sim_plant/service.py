@@ -177,13 +177,9 @@ class PlantService:
                         if advance_by is not None and len(cmds_in) == len(cmd_ids):
                             plant.advance()
                             advance_by = None
-                            if prepare:
-                                plant.prepare()
             if advance_by is not None and clock() >= advance_by:
                 plant.advance()
                 advance_by = None
-                if prepare:
-                    plant.prepare()
             if advance_by is None and pending is not None:
                 if sink is not None:           # in the slack: the commands are in, the arm advanced
                     sink(pending)
@@ -217,8 +213,11 @@ class PlantService:
                     self.stall_log.flush()
             if self.tick is not None:
                 self.tick(clock())
-                if prepare:
-                    plant.prepare()   # the status line read the plant's state, which put a prepared answer back
+            if prepare:
+                # the next SYNC's answer, once the arm advanced (the cycle's commands are in, or
+                # their time is up) and nothing is prepared (PlantNode.prepare checks both; the
+                # status line's read of the plant above puts a prepared answer back)
+                plant.prepare()
         if pending is not None and sink is not None:
             sink(pending)
         self.stall_log.flush()

@@ -52,7 +52,8 @@ class TeeBus(PlantBus):
         assert list(self._rx)[before:] == frames
 
 
-def test_prepared_answers_are_the_answers():
+def _booted():
+    """The master and the two plants after the boot: -> (controller cycle, plain, ahead)."""
     cfg, plain, ahead = _plants()
     ctrl = Cycle(cfg, "jsic")
     bus = TeeBus(plain, ahead)
@@ -60,6 +61,29 @@ def test_prepared_answers_are_the_answers():
     for can_id, data in bus.recv_frames():
         ctrl.receive(can_id, data)
     bus.shutdown()
+    return ctrl, plain, ahead
+
+
+def _hand_over(plain: PlantNode, ahead: PlantNode, frames, k: int):
+    """The same frames to both plants, ``ahead`` answering a SYNC from its prepared answer when
+    it has one -> (plain's answers, ahead's answers, SYNCs answered as prepared)."""
+    frames_a, frames_b, taken = [], [], 0
+    for can_id, data in frames:
+        if can_id == cia301.SYNC_ID:
+            counter = cia301.decode_sync(data)
+            frames_a += plain.answer_sync(counter)
+            got = ahead.take_prepared(counter)
+            taken += got is not None
+            frames_b += got if got is not None else ahead.answer_sync(counter)
+            assert plain.finish_sync() == ahead.finish_sync(), k
+        else:
+            frames_a += plain.on_frame(can_id, data)
+            frames_b += ahead.on_frame(can_id, data)
+    return frames_a, frames_b, taken
+
+
+def test_prepared_answers_are_the_answers():
+    ctrl, plain, ahead = _booted()
     assert _same_state(plain, ahead)
 
     prepared = taken = 0
@@ -85,18 +109,8 @@ def test_prepared_answers_are_the_answers():
                              [time_frame, sdo, sync_frame],                     # an SDO request
                              [time_frame, (cia301.TIME_ID, b"\x00"), sync_frame],  # a TIME it cannot read
                              sync_frames][k // 100 % 4]
-        frames_a, frames_b = [], []
-        for can_id, data in seq:
-            if can_id == cia301.SYNC_ID:
-                counter = cia301.decode_sync(data)
-                frames_a += plain.answer_sync(counter)
-                got = ahead.take_prepared(counter)
-                taken += got is not None
-                frames_b += got if got is not None else ahead.answer_sync(counter)
-                assert plain.finish_sync() == ahead.finish_sync(), k
-            else:
-                frames_a += plain.on_frame(can_id, data)
-                frames_b += ahead.on_frame(can_id, data)
+        frames_a, frames_b, n = _hand_over(plain, ahead, seq, k)
+        taken += n
         assert frames_a == frames_b, f"cycle {k}: {frames_a} != {frames_b}"
         for can_id, data in frames_a:
             ctrl.receive(can_id, data)
@@ -187,13 +201,7 @@ def test_a_time_that_a_device_takes_as_an_rpdo_puts_the_answer_back():
     """An RPDO that a master configured on 0x100 (not a restricted identifier) with the length of a
     TIME takes every TIME as its data, applied at the next SYNC: a prepared answer, which already
     passed that SYNC, must not stand (found by review: the torque was applied a cycle late)."""
-    cfg, plain, ahead = _plants()
-    ctrl = Cycle(cfg, "jsic")
-    bus = TeeBus(plain, ahead)
-    ctrl.boot(bus, time.time_ns(), log=lambda line: None)
-    for can_id, data in bus.recv_frames():
-        ctrl.receive(can_id, data)
-    bus.shutdown()
+    ctrl, plain, ahead = _booted()
     n = plain.drive_nodes[0]
     # drive 1, pre-operational for a moment: RPDO2 maps 0x6071 three times (6 bytes) on 0x100
     setup = [(cia301.NMT_ID, bytes([0x80, n])), *(_sdo_write(n, 0x1601, i, 0x60710010, 4) for i in (1, 2, 3)),
@@ -201,19 +209,9 @@ def test_a_time_that_a_device_takes_as_an_rpdo_puts_the_answer_back():
     times = 0
     for k in range(700):
         seq = (setup if k == 450 else []) + ctrl.sync(k)
-        frames_a, frames_b = [], []
-        for can_id, data in seq:
-            if can_id == cia301.SYNC_ID:
-                counter = cia301.decode_sync(data)
-                frames_a += plain.answer_sync(counter)
-                got = ahead.take_prepared(counter)
-                frames_b += got if got is not None else ahead.answer_sync(counter)
-                assert plain.finish_sync() == ahead.finish_sync(), k
-            else:
-                if can_id == cia301.TIME_ID and k > 450:
-                    times += ahead._prepared is not None
-                frames_a += plain.on_frame(can_id, data)
-                frames_b += ahead.on_frame(can_id, data)
+        if k > 450 and seq[0][0] == cia301.TIME_ID:     # a TIME reaches a prepared answer
+            times += ahead._prepared is not None
+        frames_a, frames_b, _ = _hand_over(plain, ahead, seq, k)
         assert frames_a == frames_b, f"cycle {k}"
         for can_id, data in frames_a:
             ctrl.receive(can_id, data)
