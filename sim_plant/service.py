@@ -202,6 +202,15 @@ class PlantService:
                                 sink(truth)
                         if plant.drive_states != self._drive_states:
                             self._report_drives()
+            if self.tick is not None:
+                self.tick(clock())
+            if prepare:
+                # the next SYNC's answer, once the arm advanced (the cycle's commands are in, or
+                # their time is up) and nothing is prepared (PlantNode.prepare checks both; the
+                # status line's read of the plant above puts a prepared answer back)
+                plant.prepare()
+            # the pass took longer than the wait it asked for: a stall (the host, a SIGSTOP). Measured
+            # over the whole pass, the answer made ahead included: a stall during any of it counts
             over = clock() - t_wait - timeout
             if over > self.longest_stall_s:
                 self.longest_stall_s = over
@@ -211,13 +220,6 @@ class PlantService:
                 self.stall_log.note(t_wait + timeout + over, over)
                 if len(self.stall_log.pending) >= 100 or self.syncs % 1000 == 0:
                     self.stall_log.flush()
-            if self.tick is not None:
-                self.tick(clock())
-            if prepare:
-                # the next SYNC's answer, once the arm advanced (the cycle's commands are in, or
-                # their time is up) and nothing is prepared (PlantNode.prepare checks both; the
-                # status line's read of the plant above puts a prepared answer back)
-                plant.prepare()
         if pending is not None and sink is not None:
             sink(pending)
         self.stall_log.flush()
