@@ -18,7 +18,10 @@ help:
 	@echo "make bench      benchmarks beside their anchors -> bench/results.json, bench/results.md"
 	@echo "make bench-long the same with 10-minute realtime runs"
 
-$(STAMP): pyproject.toml
+# the compiled hot path (setup.py): a module with a .pxd beside its .py; editing either rebuilds
+HOT    := $(wildcard rtexo/*.pxd rtexo/*/*.pxd sim_plant/*.pxd sim_plant/*/*.pxd)
+
+$(STAMP): pyproject.toml setup.py $(HOT) $(HOT:.pxd=.py)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
@@ -68,4 +71,5 @@ bench-long: setup
 	$(BIN)/python bench/run_all.py --long
 
 clean:
-	rm -rf out .pytest_cache .hypothesis
+	rm -rf out .pytest_cache .hypothesis build
+	find rtexo sim_plant \( -name '*.so' -o -name '*.c' -o -name '*.source-sha256' \) -delete

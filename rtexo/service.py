@@ -26,6 +26,7 @@ from pathlib import Path
 
 from typing import TYPE_CHECKING
 
+from rtexo import compiled
 from rtexo.logs import log_event, setup_logging
 from rtexo.sdnotify import Notifier
 
@@ -183,7 +184,8 @@ def run_controller(cfg: Config, *, bus: str | None, mode: str, controller: str, 
     logger.info(f"{controller} on {interface}:{channel}, {mode}, "
                 + (f"{duration:g} s" if duration is not None else "until stopped")
                 + (f"; recording to {record}" if record else "")
-                + (f"; systemd watchdog every {watchdog.interval:g} s" if watchdog.enabled else ""))
+                + (f"; systemd watchdog every {watchdog.interval:g} s" if watchdog.enabled else "")
+                + f"; {compiled.summary()}")
     tracer = _can_trace(cfg, interface, channel, can_log, log) if can_log else None
     wall0, cpu0 = time.monotonic(), time.process_time()
     try:

@@ -40,8 +40,11 @@ def installed(tmp_path_factory):
     """The checkout installed the way pip installs a wheel (non-editable), into a folder of its
     own; run from an unrelated folder with that folder first on the path."""
     target = tmp_path_factory.mktemp("site")
+    # RTEXO_PURE_PYTHON: the packaging is under test here, not the compiled hot path (setup.py;
+    # tests/test_compiled.py), whose build would add half a minute to this fixture
     res = subprocess.run([PY, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                          "--target", str(target), str(ROOT)], capture_output=True, text=True, timeout=300)
+                          "--target", str(target), str(ROOT)], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "RTEXO_PURE_PYTHON": "1"})
     assert res.returncode == 0, res.stderr[-2000:]
     return target
 
