@@ -8,12 +8,12 @@ their runs equal to the bit). The compiled modules are optional: without Cython 
 or with RTEXO_PURE_PYTHON=1, the package installs and runs as plain Python, only slower.
 
 Beside each compiled module goes ``<module file>.source-sha256``, the SHA-256 of the .py and .pxd
-it was built from: rtexo/compiled.py imports a compiled module only while its sources still hash
-to that, and the source otherwise (an edited checkout never runs stale compiled code).
+it was built from (and of the modules it cimports): rtexo/compiled.py imports a compiled module only
+while its sources still hash to that, and the source otherwise (an edited checkout never runs stale
+compiled code).
 """
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
@@ -22,15 +22,16 @@ from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
 PACKAGES = ("rtexo", "sim_plant")
-DIGEST_SUFFIX = ".source-sha256"
 
 
-def source_digest(py: Path) -> str:
-    """SHA-256 over the module's .py and its .pxd (rtexo/compiled.py computes the same)."""
-    h = hashlib.sha256()
-    for part in (py, py.with_suffix(".pxd")):
-        h.update(part.read_bytes())
-    return h.hexdigest()
+def _compiled_module():
+    """rtexo/compiled.py, loaded by its path (importing the package itself is not needed to build it):
+    its source_digest is the one definition of what a build was made from."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("_rtexo_compiled", ROOT / "rtexo" / "compiled.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 class BuildExt(build_ext):
@@ -41,14 +42,15 @@ class BuildExt(build_ext):
         super().run()
         build_py = self.get_finalized_command("build_py")
         for ext in self.extensions:
-            digest = source_digest(ROOT.joinpath(*ext.name.split(".")).with_suffix(".py"))
+            compiled = _compiled_module()
+            digest = compiled.source_digest(ext.name, ROOT)
             for out in self._get_inplace_equivalent(build_py, ext):
                 if os.path.exists(out):      # an optional extension that failed leaves nothing
-                    Path(out + DIGEST_SUFFIX).write_text(digest + "\n")
+                    Path(out + compiled.DIGEST_SUFFIX).write_text(digest + "\n")
 
     def get_outputs(self):
         outs = super().get_outputs()
-        return outs + [o + DIGEST_SUFFIX for o in outs]
+        return outs + [o + _compiled_module().DIGEST_SUFFIX for o in outs]
 
 
 def _extensions() -> list:
@@ -60,14 +62,15 @@ def _extensions() -> list:
     except ImportError:
         print("rtexo: Cython is not installed: installing the pure-Python modules only")
         return []
-    try:
-        # the .pxd is the one source of C types: the .py's annotations stay documentation
-        exts = cythonize([str(p.relative_to(ROOT)) for p in sources], quiet=True, nthreads=os.cpu_count() or 1,
-                         compiler_directives={"language_level": 3, "binding": True, "embedsignature": True,
-                                              "annotation_typing": False})
-    except Exception as exc:                 # noqa: BLE001 - e.g. a Cython this code was not tried with
-        print(f"rtexo: Cython could not translate the hot modules ({exc}): installing the pure-Python modules only")
-        return []
+    exts = []
+    for py in sources:
+        try:
+            # the .pxd is the one source of C types: the .py's annotations stay documentation
+            exts += cythonize([str(py.relative_to(ROOT))], quiet=True,
+                              compiler_directives={"language_level": 3, "binding": True, "embedsignature": True,
+                                                   "annotation_typing": False})
+        except Exception as exc:             # noqa: BLE001 - e.g. a Cython this code was not tried with
+            print(f"rtexo: Cython could not translate {py.relative_to(ROOT)} ({exc}): it runs as Python")
     for ext in exts:
         ext.optional = True                  # no C compiler: warn and install the .py alone
         # IEEE doubles as the interpreter computes them: no contraction of a*b+c into an FMA

@@ -1,10 +1,11 @@
 """Which hot modules run compiled, and the guard that keeps a stale build from running.
 
 setup.py compiles each module that has a ``.pxd`` beside its ``.py`` (Cython, from that same
-source) and writes the SHA-256 of the .py and .pxd beside the compiled file. A compiled module is
-imported only while its sources still hash to that; otherwise (the checkout was edited since the
-build), or with RTEXO_INTERPRETED=1 in the environment, its .py is imported instead. The two
-compute the same bits (tests/test_compiled.py), so this changes the speed, never the numbers."""
+source) and writes the SHA-256 of its sources beside the compiled file: its .py and .pxd, and those
+of the modules whose types its .pxd cimports. A compiled module is imported only while its sources
+still hash to that and the modules it cimports run compiled too; otherwise (the checkout was edited
+since the build), or with RTEXO_INTERPRETED=1 in the environment, its .py is imported instead. The
+two compute the same bits (tests/test_compiled.py), so this changes the speed, never the numbers."""
 from __future__ import annotations
 
 import hashlib
@@ -12,6 +13,7 @@ import importlib.abc
 import importlib.machinery
 import importlib.util
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -20,11 +22,40 @@ PACKAGES = ("rtexo", "sim_plant")
 DIGEST_SUFFIX = ".source-sha256"             # setup.py writes it
 
 
-def _digest(py: Path) -> str | None:
-    h = hashlib.sha256()
+_CIMPORT = re.compile(r"^\s*(?:from\s+([\w.]+)\s+cimport\b|cimport\s+([\w.]+))", re.M)
+
+
+def _py(name: str, root: Path = _ROOT) -> Path:
+    return root.joinpath(*name.split(".")).with_suffix(".py")
+
+
+def cimports(name: str, root: Path = _ROOT) -> list[str]:
+    """The project's modules whose compiled types the .pxd of ``name`` uses (``cimport``): the
+    compiled module needs theirs compiled too."""
     try:
-        for part in (py, py.with_suffix(".pxd")):
-            h.update(part.read_bytes())
+        text = _py(name, root).with_suffix(".pxd").read_text()
+    except OSError:
+        return []
+    mods = [a or b for a, b in _CIMPORT.findall(text)]
+    return sorted({m for m in mods if m.partition(".")[0] in PACKAGES})
+
+
+def source_digest(name: str, root: Path = _ROOT) -> str | None:
+    """SHA-256 over the .py and .pxd of ``name`` and of every project module its .pxd cimports,
+    transitively: what its compiled build was made from (setup.py writes it beside the build)."""
+    h = hashlib.sha256()
+    seen: set[str] = set()
+    todo = [name]
+    try:
+        while todo:
+            m = todo.pop(0)
+            if m in seen:
+                continue
+            seen.add(m)
+            py = _py(m, root)
+            for part in (py, py.with_suffix(".pxd")):
+                h.update(part.read_bytes())
+            todo += cimports(m, root)
     except OSError:
         return None
     return h.hexdigest()
@@ -53,29 +84,39 @@ class _Guard(importlib.abc.MetaPathFinder):
         self.state: dict[str, str] = {}       # module -> "compiled", "interpreted", "stale", "not built"
 
     def find_spec(self, name, path=None, target=None):
-        if not name.startswith(PACKAGES) or name.partition(".")[0] not in PACKAGES:
+        if name.partition(".")[0] not in PACKAGES or not _py(name).with_suffix(".pxd").exists():
             return None
-        py = _ROOT.joinpath(*name.split(".")).with_suffix(".py")
-        if not py.with_suffix(".pxd").exists():
-            return None
+        verdict = self.verdict(name)
+        if verdict == "compiled" or verdict == "not built":
+            return None                       # the usual import: the compiled file, or the only .py
+        if verdict == "stale":
+            print(f"rtexo: {name}: its compiled build is older than its sources ({name.rpartition('.')[2]}.py, "
+                  ".pxd, or a module it cimports); running the source (rebuild: make setup, or pip install the "
+                  "checkout again)", file=sys.stderr)
+        return importlib.util.spec_from_file_location(name, _py(name))
+
+    def verdict(self, name: str) -> str:
+        """How ``name`` is to run: "compiled" only while its build is there, was made from its
+        sources as they are, and every module it cimports runs compiled too (its types are theirs)."""
+        v = self.state.get(name)
+        if v is not None:
+            return v
+        py = _py(name)
         so = _built(py)
         if so is None:
-            self.state[name] = "not built"
-            return None
-        if self.interpreted:
-            self.state[name] = "interpreted"
-            return importlib.util.spec_from_file_location(name, py)
-        try:
-            built_from = so.with_name(so.name + DIGEST_SUFFIX).read_text().strip()
-        except OSError:
-            built_from = None
-        if built_from is not None and built_from == _digest(py):
-            self.state[name] = "compiled"
-            return None
-        self.state[name] = "stale"
-        print(f"rtexo: {name}: its compiled build is older than {py.name} (or {py.stem}.pxd); running the "
-              "source (rebuild: make setup, or pip install the checkout again)", file=sys.stderr)
-        return importlib.util.spec_from_file_location(name, py)
+            v = "not built"
+        elif self.interpreted:
+            v = "interpreted"
+        else:
+            try:
+                built_from = so.with_name(so.name + DIGEST_SUFFIX).read_text().strip()
+            except OSError:
+                built_from = None
+            v = "compiled" if built_from is not None and built_from == source_digest(name) else "stale"
+            if v == "compiled" and any(self.verdict(dep) != "compiled" for dep in cimports(name)):
+                v = "stale"
+        self.state[name] = v
+        return v
 
 
 _guard: _Guard | None = None

@@ -70,16 +70,25 @@ def test_compiled_and_interpreted_runs_are_bit_identical(config, controller, dur
 
 def test_an_edited_source_is_not_shadowed_by_its_stale_build():
     """A module whose .py (or .pxd) no longer hashes to what its build was made from runs from
-    its source, with a warning on stderr that says how to rebuild."""
+    its source, with a warning on stderr that says how to rebuild; so does every compiled module
+    whose .pxd cimports it (its compiled types would not be the ones that module now defines)."""
     if PURE:
         pytest.skip("built with RTEXO_PURE_PYTHON=1")
+    from rtexo.compiled import cimports
+    assert "rtexo.impedance" in cimports("rtexo.control")
     res = _run("import rtexo.compiled as c\n"
-               "real = c._digest\n"
-               "c._digest = lambda py: '0' * 64 if py.name == 'gsf.py' else real(py)   # gsf.py edited since\n"
-               "import rtexo.gsf, rtexo.model\n"
-               "print(rtexo.gsf.__file__, rtexo.model.__file__, c.status()['rtexo.gsf'], c.status()['rtexo.model'])")
+               "real = c.source_digest\n"
+               "c.source_digest = lambda name, root=c._ROOT: '0' * 64 if name == 'rtexo.impedance' else real(name, root)\n"
+               "import rtexo.control, rtexo.impedance, rtexo.model\n"
+               "from rtexo.config import load_config\n"
+               "chain = rtexo.control.ControlChain(load_config(None), 'jsic')   # the two sources work together\n"
+               "st = c.status()\n"
+               "print(rtexo.impedance.__file__, rtexo.control.__file__, rtexo.model.__file__)\n"
+               "print(st['rtexo.impedance'], st['rtexo.control'], st['rtexo.model'])")
     assert res.returncode == 0, res.stderr
-    gsf_file, model_file, gsf_state, model_state = res.stdout.split()
-    assert gsf_file.endswith("gsf.py") and gsf_state == "stale"
-    assert not model_file.endswith(".py") and model_state == "compiled"
-    assert "rtexo.gsf: its compiled build is older than gsf.py (or gsf.pxd); running the source" in res.stderr
+    files, states = res.stdout.splitlines()
+    imp, control, model = files.split()
+    assert imp.endswith("impedance.py") and control.endswith("control.py") and not model.endswith(".py"), files
+    assert states.split() == ["stale", "stale", "compiled"]
+    assert "rtexo.impedance: its compiled build is older than its sources" in res.stderr
+    assert "make setup" in res.stderr

@@ -174,7 +174,7 @@ class Interface(CanopenInterface):
 
     # -- the cycle ------------------------------------------------------------------------
     def read(self, k: int) -> None:
-        super().read(k)
+        CanopenInterface.read(self, k)      # (not super(): the compiled build, rtexo/hardware/*.pxd)
         if self.fresh:
             t, i = self._position
             self.position = t.data[i] * self.rad_per_increment

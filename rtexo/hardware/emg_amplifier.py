@@ -52,7 +52,7 @@ class Interface(CanopenInterface):
         self._status = self.locate(STATUS)
 
     def read(self, k: int) -> None:
-        super().read(k)
+        CanopenInterface.read(self, k)      # (not super(): the compiled build, rtexo/hardware/*.pxd)
         where = self._status
         self.lead_off = where[0].data[where[1]] & LEAD_OFF_MASK if where and where[0].data else 0
 
