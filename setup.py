@@ -38,6 +38,11 @@ class BuildExt(build_ext):
     """build_ext that records, beside each module it built (in the build folder, and in the source
     tree when it builds in place, as an editable install does), the digest of its sources."""
 
+    def finalize_options(self):
+        super().finalize_options()
+        if self.parallel is None:            # the C compiles of the modules side by side
+            self.parallel = os.cpu_count() or 1
+
     def run(self):
         super().run()
         build_py = self.get_finalized_command("build_py")

@@ -22,6 +22,9 @@ Definitions (all microseconds):
 - latency: SYNC(k) sent by the controller -> torque command for k received by the plant;
   latency.parts splits it (bench_latency.split); anchors: the no-work echo sleeping in select()
   and polling under SCHED_FIFO (rtexo's own setting, docs/timing.md "Polling").
+- compiled: the compiled hot path (setup.py) against the same modules with RTEXO_INTERPRETED=1,
+  alternating: the live loop's compute and update, one cycle in-process, the paper simulation;
+  ratios compiled / interpreted (bench/bench_compiled.py).
 - latency_ab: the same sense -> actuate (bench/bench_latency.py) of this checkout and of the last
   commit before standard CANopen (bench/bench_latency_ab.py), alternating in 2 rounds each, each
   round beside its own polling echo; medians, and the p99 ratio now / before (issue 10).
@@ -218,6 +221,14 @@ def main(argv=None) -> int:
             ab = bench_latency_ab.summary(bench_latency_ab.run(2, 15.0, 6.0))
     except (Exception, SystemExit) as exc:     # noqa: BLE001 - e.g. a clone without the history
         ab = {"latency_ab.error": f"{type(exc).__name__}: {exc}"}
+    print("bench: the compiled hot path against the same modules interpreted, 2 alternating rounds ...",
+          file=sys.stderr, flush=True)
+    import bench_compiled
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            compiled = bench_compiled.run(2, 10.0)
+    except Exception as exc:          # noqa: BLE001 - a failed part is reported, the rest still runs
+        compiled = {"compiled.error": f"{type(exc).__name__}: {exc}"}
     from rtexo.busload import load_percent
     from rtexo.config import load_config
     results = {
@@ -245,6 +256,7 @@ def main(argv=None) -> int:
         "latency.anchor_spin_p50_us": an_spin["p50_us"], "latency.anchor_spin_p99_us": an_spin["p99_us"],
         "latency.parts": rt.get("latency_parts"),
         **ab,
+        **compiled,
         "loop.overruns_after_cycle": rt.get("overruns_after_cycle"),
         **{k: v for k, v in sim.items() if k.startswith("simulate.") and k != "simulate.runs"
            and k != "simulate.end_to_end_runs"},
