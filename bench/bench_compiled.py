@@ -98,8 +98,8 @@ def run(rounds: int = 2, seconds: float = 10.0, cycles: int = 8000) -> dict:
         out[f"compiled.live_{key}_ratio"] = round(c / i, 3)
     for key in ("p50_us", "p99_us"):
         c, i = med(x[key] for x in inproc[False]), med(x[key] for x in inproc[True])
-        out[f"compiled.inprocess_{key}"] = c
-        out[f"compiled.inprocess_{key}_interpreted"] = i
+        out[f"compiled.inprocess_{key}"] = round(c, 2)
+        out[f"compiled.inprocess_{key}_interpreted"] = round(i, 2)
         out[f"compiled.inprocess_{key.split('_')[0]}_ratio"] = round(c / i, 3)
     c, i = sim[False][0], sim[True][0]
     out.update({"compiled.simulate_seconds": c, "compiled.simulate_seconds_interpreted": i,
