@@ -21,7 +21,7 @@ help:
 # the compiled hot path (setup.py): a module with a .pxd beside its .py; editing either rebuilds
 HOT    := $(wildcard rtexo/*.pxd rtexo/*/*.pxd sim_plant/*.pxd sim_plant/*/*.pxd)
 
-$(STAMP): pyproject.toml setup.py $(HOT) $(HOT:.pxd=.py)
+$(STAMP): pyproject.toml setup.py rtexo/compiled.py $(HOT) $(HOT:.pxd=.py)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
@@ -71,5 +71,5 @@ bench-long: setup
 	$(BIN)/python bench/run_all.py --long
 
 clean:
-	rm -rf out .pytest_cache .hypothesis build
+	rm -rf out .pytest_cache .hypothesis build $(STAMP)
 	find rtexo sim_plant \( -name '*.so' -o -name '*.c' -o -name '*.source-sha256' \) -delete

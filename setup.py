@@ -35,32 +35,64 @@ def _compiled_module():
 
 
 class BuildExt(build_ext):
-    """build_ext that records, beside each module it built (in the build folder, and in the source
-    tree when it builds in place, as an editable install does), the digest of its sources."""
+    """build_ext that builds every module afresh (``force``: no reuse decided by file times) and
+    records, beside each module it built in this run, the digest its sources had before the build
+    (and still have after it). A module whose compile failed, or whose sources changed meanwhile,
+    gets no digest, so rtexo/compiled.py runs its source; digests left from earlier builds are
+    removed first. In place (an editable install) the digest goes beside the copy in the source
+    tree; an install from the checkout that is not in place never touches the source tree."""
 
     def finalize_options(self):
         super().finalize_options()
+        self.force = True
         if self.parallel is None:            # the C compiles of the modules side by side
             self.parallel = os.cpu_count() or 1
 
     def run(self):
+        compiled = _compiled_module()
+        build_py = self.get_finalized_command("build_py")
+        self._built = set()
+        if self.inplace:                     # a module's .pxd removed: its old build must go too
+            for orphan in compiled.orphan_builds(ROOT):
+                print(f"rtexo: removing {orphan.relative_to(ROOT)}: its module has no .pxd any more")
+                orphan.unlink()
+                Path(str(orphan) + compiled.DIGEST_SUFFIX).unlink(missing_ok=True)
+        for ext in self.extensions:
+            ext._rtexo_digest = compiled.source_digest(ext.name, ROOT)
+            inplace_file, regular_file = self._get_inplace_equivalent(build_py, ext)
+            for out in (regular_file, inplace_file) if self.inplace else (regular_file,):
+                Path(out + compiled.DIGEST_SUFFIX).unlink(missing_ok=True)
         super().run()
+
+    def build_extension(self, ext):
+        super().build_extension(ext)         # raises when the compile failed (optional: then a warning)
+        compiled = _compiled_module()
+        if compiled.source_digest(ext.name, ROOT) != ext._rtexo_digest:
+            print(f"rtexo: {ext.name}: its sources changed during the build; it runs as Python until rebuilt")
+            return
+        out = self.get_ext_fullpath(ext.name)
+        Path(out + compiled.DIGEST_SUFFIX).write_text(ext._rtexo_digest + "\n")
+        self._built.add(ext.name)
+
+    def copy_extensions_to_source(self):
+        super().copy_extensions_to_source()
+        compiled = _compiled_module()
         build_py = self.get_finalized_command("build_py")
         for ext in self.extensions:
-            compiled = _compiled_module()
-            digest = compiled.source_digest(ext.name, ROOT)
-            for out in self._get_inplace_equivalent(build_py, ext):
-                if os.path.exists(out):      # an optional extension that failed leaves nothing
-                    Path(out + compiled.DIGEST_SUFFIX).write_text(digest + "\n")
+            if ext.name in self._built:
+                inplace_file, regular_file = self._get_inplace_equivalent(build_py, ext)
+                self.copy_file(regular_file + compiled.DIGEST_SUFFIX, inplace_file + compiled.DIGEST_SUFFIX,
+                               level=self.verbose)
 
     def get_outputs(self):
         outs = super().get_outputs()
-        return outs + [o + _compiled_module().DIGEST_SUFFIX for o in outs]
+        suffix = _compiled_module().DIGEST_SUFFIX
+        return outs + [o + suffix for o in outs if os.path.exists(o + suffix)]
 
 
 def _extensions() -> list:
     sources = sorted(p.with_suffix(".py") for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.pxd"))
-    if os.environ.get("RTEXO_PURE_PYTHON") or not sources:
+    if os.environ.get("RTEXO_PURE_PYTHON", "0") not in ("", "0") or not sources:
         return []
     try:
         from Cython.Build import cythonize
@@ -70,10 +102,11 @@ def _extensions() -> list:
     exts = []
     for py in sources:
         try:
-            # the .pxd is the one source of C types: the .py's annotations stay documentation
-            exts += cythonize([str(py.relative_to(ROOT))], quiet=True,
+            # the .pxd is the one source of C types: the .py's annotations stay documentation;
+            # nonecheck: a None where a typed object is expected raises, as in Python, never crashes
+            exts += cythonize([str(py.relative_to(ROOT))], quiet=True, force=True,
                               compiler_directives={"language_level": 3, "binding": True, "embedsignature": True,
-                                                   "annotation_typing": False})
+                                                   "annotation_typing": False, "nonecheck": True})
         except Exception as exc:             # noqa: BLE001 - e.g. a Cython this code was not tried with
             print(f"rtexo: Cython could not translate {py.relative_to(ROOT)} ({exc}): it runs as Python")
     for ext in exts:

@@ -22,7 +22,11 @@ PACKAGES = ("rtexo", "sim_plant")
 DIGEST_SUFFIX = ".source-sha256"             # setup.py writes it
 
 
-_CIMPORT = re.compile(r"^\s*(?:from\s+([\w.]+)\s+cimport\b|cimport\s+([\w.]+))", re.M)
+_CIMPORT = re.compile(r"^\s*from\s+([\w.]+)\s+cimport\b|^\s*cimport\s+([\w., ]+)", re.M)
+
+
+def _flag(name: str) -> bool:
+    return os.environ.get(name, "0").strip().lower() not in ("", "0", "false", "no")
 
 
 def _py(name: str, root: Path = _ROOT) -> Path:
@@ -34,9 +38,11 @@ def cimports(name: str, root: Path = _ROOT) -> list[str]:
     compiled module needs theirs compiled too."""
     try:
         text = _py(name, root).with_suffix(".pxd").read_text()
-    except OSError:
+    except (OSError, ValueError):
         return []
-    mods = [a or b for a, b in _CIMPORT.findall(text)]
+    mods = []
+    for a, b in _CIMPORT.findall(text):
+        mods += [a] if a else [m.split(" as ")[0].strip() for m in b.split(",")]
     return sorted({m for m in mods if m.partition(".")[0] in PACKAGES})
 
 
@@ -69,6 +75,18 @@ def _built(py: Path) -> Path | None:
     return None
 
 
+def orphan_builds(root: Path = _ROOT) -> list[Path]:
+    """Compiled files in the packages whose module has no .pxd (any more): never imported."""
+    out = set()
+    for pkg in PACKAGES:
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            for so in (root / pkg).rglob("*" + suffix):
+                stem = so.name.partition(".")[0]          # a module's name has no dot
+                if not so.with_name(stem + ".pxd").exists():
+                    out.add(so)
+    return sorted(out)
+
+
 def hot_modules() -> list[str]:
     """The modules the build compiles: those with a .pxd beside their .py."""
     return sorted(".".join(p.relative_to(_ROOT).with_suffix("").parts)
@@ -76,46 +94,75 @@ def hot_modules() -> list[str]:
 
 
 class _Guard(importlib.abc.MetaPathFinder):
-    """For a hot module: None (the usual import, which takes the compiled file first) while its
-    build is current, else the spec of its .py."""
+    """For a module of the packages that has a compiled file beside it: None (the usual import,
+    which takes the compiled file first) while that build is current, else the spec of its .py.
+    A compiled file whose module has no .pxd is never current (an old build left behind)."""
 
     def __init__(self, interpreted: bool):
         self.interpreted = interpreted
         self.state: dict[str, str] = {}       # module -> "compiled", "interpreted", "stale", "not built"
+        self._why: dict[str, str] = {}
 
     def find_spec(self, name, path=None, target=None):
-        if name.partition(".")[0] not in PACKAGES or not _py(name).with_suffix(".pxd").exists():
+        if name.partition(".")[0] not in PACKAGES or "." not in name:
             return None
-        verdict = self.verdict(name)
+        py = self._source(name, path)
+        if py is None or (_built(py) is None and not py.with_suffix(".pxd").exists()):
+            return None                       # a plain module or package
+        verdict = self.verdict(name, py)
         if verdict == "compiled" or verdict == "not built":
             return None                       # the usual import: the compiled file, or the only .py
         if verdict == "stale":
-            print(f"rtexo: {name}: its compiled build is older than its sources ({name.rpartition('.')[2]}.py, "
-                  ".pxd, or a module it cimports); running the source (rebuild: make setup, or pip install the "
-                  "checkout again)", file=sys.stderr)
-        return importlib.util.spec_from_file_location(name, _py(name))
+            print(f"rtexo: {name}: {self._why.get(name, 'its compiled build is stale')}; running the source "
+                  "(rebuild: make setup, or pip install the checkout again)", file=sys.stderr)
+        return importlib.util.spec_from_file_location(name, py)
 
-    def verdict(self, name: str) -> str:
+    @staticmethod
+    def _source(name: str, path) -> Path | None:
+        """The .py of ``name`` where its package is (``path``: the package's __path__)."""
+        leaf = name.rpartition(".")[2] + ".py"
+        for folder in (path or ()):
+            py = Path(folder) / leaf
+            if py.exists():
+                return py
+        py = _py(name)
+        return py if py.exists() else None
+
+    def verdict(self, name: str, py: Path | None = None, _seen: frozenset = frozenset()) -> str:
         """How ``name`` is to run: "compiled" only while its build is there, was made from its
         sources as they are, and every module it cimports runs compiled too (its types are theirs)."""
         v = self.state.get(name)
         if v is not None:
             return v
-        py = _py(name)
+        py = py or _py(name)
+        root = py.parents[len(name.split(".")) - 1]
         so = _built(py)
+        why = None
         if so is None:
             v = "not built"
         elif self.interpreted:
             v = "interpreted"
+        elif not py.with_suffix(".pxd").exists():
+            v, why = "stale", f"{so.name} is an old build (the module has no .pxd)"
         else:
             try:
                 built_from = so.with_name(so.name + DIGEST_SUFFIX).read_text().strip()
-            except OSError:
+            except (OSError, ValueError):
                 built_from = None
-            v = "compiled" if built_from is not None and built_from == source_digest(name) else "stale"
-            if v == "compiled" and any(self.verdict(dep) != "compiled" for dep in cimports(name)):
-                v = "stale"
+            if built_from is None:
+                v, why = "stale", f"{so.name} has no record of its sources (a build that did not finish)"
+            elif built_from != source_digest(name, root):
+                v, why = "stale", (f"its compiled build is older than its sources ({py.name}, {py.stem}.pxd or a "
+                                   "module it cimports)")
+            else:
+                v = "compiled"
+                for dep in cimports(name, root):
+                    if dep not in _seen and self.verdict(dep, None, _seen | {name}) != "compiled":
+                        v, why = "stale", f"it uses the compiled types of {dep}, which does not run compiled"
+                        break
         self.state[name] = v
+        if why:
+            self._why[name] = why
         return v
 
 
@@ -126,7 +173,7 @@ def install() -> None:
     """Put the guard first on sys.meta_path (rtexo/__init__.py calls this once)."""
     global _guard
     if _guard is None:
-        _guard = _Guard(bool(os.environ.get("RTEXO_INTERPRETED")))
+        _guard = _Guard(_flag("RTEXO_INTERPRETED"))
         sys.meta_path.insert(0, _guard)
 
 

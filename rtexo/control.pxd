@@ -6,7 +6,7 @@ cdef class ControlChain:
     cdef public Py_ssize_t n
     cdef public double dt
     cdef public object model, law, trajectory, T, _frozen, _zero
-    cdef public ImpedanceFilter impedance
+    cdef readonly ImpedanceFilter impedance   # readonly: never None in compiled code
     cdef dict __dict__                   # attributes a test adds
     @cython.locals(imp=ImpedanceFilter, i=Py_ssize_t)
     cpdef object reference(self, double t, object hold_from, object tau_e)

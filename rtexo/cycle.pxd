@@ -10,6 +10,6 @@ cdef class Cycle:
     cdef dict __dict__                   # attributes a test adds
     cpdef receive(self, object can_id, object data)
     cpdef bint complete(self, Py_ssize_t k)
-    @cython.locals(gap=Py_ssize_t, stale=Py_ssize_t, bit=Py_ssize_t, state=int, n_run=Py_ssize_t, t=double, dt=double,
+    @cython.locals(gap=Py_ssize_t, stale=Py_ssize_t, bit=Py_ssize_t, state=Py_ssize_t, n_run=Py_ssize_t, t=double, dt=double,
                    x=double)
     cpdef list update(self, Py_ssize_t k)

@@ -42,14 +42,19 @@ class TeeBus(PlantBus):
         assert list(self._rx) == other.boot()
 
     def send_frame(self, can_id: int, data: bytes) -> None:
-        before = len(self._rx)
-        super().send_frame(can_id, data)
+        # under the bus's (re-entrant) lock: the master's reader thread takes frames off _rx under
+        # it too, and one taken between the send and the slice made the slice short (a race of
+        # this test under load, not of the plants)
+        with self._cond:
+            before = len(self._rx)
+            super().send_frame(can_id, data)
+            answered = list(self._rx)[before:]
         if can_id == cia301.SYNC_ID:
             frames, _ = self.other.on_sync(cia301.decode_sync(data))
             self.other.advance()
         else:
             frames = self.other.on_frame(can_id, data)
-        assert list(self._rx)[before:] == frames
+        assert answered == frames
 
 
 def _booted():

@@ -10,4 +10,4 @@ cdef class Interface(CanopenInterface):
     @cython.locals(t=Tpdo, i=Py_ssize_t)
     cpdef read(self, Py_ssize_t k)
     @cython.locals(m=Py_ssize_t, i_cw=Py_ssize_t, i_tq=Py_ssize_t)
-    cpdef tuple write(self, Py_ssize_t k, int command, double torque)
+    cpdef tuple write(self, Py_ssize_t k, Py_ssize_t command, double torque)
