@@ -3,6 +3,7 @@ the causal filters and the signal-quality monitor."""
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -64,7 +65,11 @@ def test_inverse_activation_inverts_activation(e, k_A):
 def test_activation_is_increasing_and_above_the_identity(e1, e2, k_A):
     lo, hi = min(e1, e2), max(e1, e2)
     assert activation(lo, k_A) <= activation(hi, k_A)
-    assert activation(lo, k_A) >= lo - 1e-15          # k_A < 0: concave, a(e) >= e
+    # k_A < 0: concave, a(e) >= e, to the rounding of (4): exp(k_A e) - 1 carries exp's error (up to
+    # an ulp of 1, the subtraction is exact), divided by exp(k_A) - 1; an absolute 1e-15 was too
+    # tight for small e and |k_A| (hypothesis found e = 2.6e-14, k_A = -0.03125: 1.05e-15 below)
+    tol = 2.0 * sys.float_info.epsilon / abs(math.expm1(k_A))
+    assert activation(lo, k_A) >= lo - tol
 
 
 # ------------------------------------------------------------------------------------------------
