@@ -14,6 +14,7 @@ compiled code).
 """
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -21,9 +22,9 @@ from setuptools import setup
 from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
-PACKAGES = ("rtexo", "sim_plant")
 
 
+@functools.cache
 def _compiled_module():
     """rtexo/compiled.py, loaded by its path (importing the package itself is not needed to build it):
     its source_digest is the one definition of what a build was made from."""
@@ -91,8 +92,9 @@ class BuildExt(build_ext):
 
 
 def _extensions() -> list:
-    sources = sorted(p.with_suffix(".py") for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.pxd"))
-    if os.environ.get("RTEXO_PURE_PYTHON", "0") not in ("", "0") or not sources:
+    compiled = _compiled_module()
+    sources = [compiled.module_source(name) for name in compiled.hot_modules()]
+    if compiled.env_flag("RTEXO_PURE_PYTHON") or not sources:
         return []
     try:
         from Cython.Build import cythonize

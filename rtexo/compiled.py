@@ -25,11 +25,13 @@ DIGEST_SUFFIX = ".source-sha256"             # setup.py writes it
 _CIMPORT = re.compile(r"^\s*from\s+([\w.]+)\s+cimport\b|^\s*cimport\s+([\w., ]+)", re.M)
 
 
-def _flag(name: str) -> bool:
+def env_flag(name: str) -> bool:
+    """An on/off environment switch: unset, empty, 0, false or no is off."""
     return os.environ.get(name, "0").strip().lower() not in ("", "0", "false", "no")
 
 
-def _py(name: str, root: Path = _ROOT) -> Path:
+def module_source(name: str, root: Path = _ROOT) -> Path:
+    """The .py of module ``name`` in the tree at ``root``."""
     return root.joinpath(*name.split(".")).with_suffix(".py")
 
 
@@ -37,7 +39,7 @@ def cimports(name: str, root: Path = _ROOT) -> list[str]:
     """The project's modules whose compiled types the .pxd of ``name`` uses (``cimport``): the
     compiled module needs theirs compiled too."""
     try:
-        text = _py(name, root).with_suffix(".pxd").read_text()
+        text = module_source(name, root).with_suffix(".pxd").read_text()
     except (OSError, ValueError):
         return []
     mods = []
@@ -58,7 +60,7 @@ def source_digest(name: str, root: Path = _ROOT) -> str | None:
             if m in seen:
                 continue
             seen.add(m)
-            py = _py(m, root)
+            py = module_source(m, root)
             for part in (py, py.with_suffix(".pxd")):
                 h.update(part.read_bytes())
             todo += cimports(m, root)
@@ -125,7 +127,7 @@ class _Guard(importlib.abc.MetaPathFinder):
             py = Path(folder) / leaf
             if py.exists():
                 return py
-        py = _py(name)
+        py = module_source(name)
         return py if py.exists() else None
 
     def verdict(self, name: str, py: Path | None = None, _seen: frozenset = frozenset()) -> str:
@@ -134,7 +136,7 @@ class _Guard(importlib.abc.MetaPathFinder):
         v = self.state.get(name)
         if v is not None:
             return v
-        py = py or _py(name)
+        py = py or module_source(name)
         root = py.parents[len(name.split(".")) - 1]
         so = _built(py)
         why = None
@@ -173,7 +175,7 @@ def install() -> None:
     """Put the guard first on sys.meta_path (rtexo/__init__.py calls this once)."""
     global _guard
     if _guard is None:
-        _guard = _Guard(_flag("RTEXO_INTERPRETED"))
+        _guard = _Guard(env_flag("RTEXO_INTERPRETED"))
         sys.meta_path.insert(0, _guard)
 
 
